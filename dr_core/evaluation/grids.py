@@ -137,9 +137,10 @@ def build_predictor(method: Method, workspace: Any, planner: Any, seed: int) -> 
 
     random_seed = RANDOM_SEED_BASE + seed
     if method.predictor == "icl":
-        return workspace.predictor(
-            "icl", ablation=method.ablation, planner=planner, icl=ICLConfig(random_seed=random_seed)
-        )
+        # A seed changes what is random in a method: the baseline's demo draw and the LLM's
+        # sampling (temperature 0.1), as in AGNOSTOS's three seeds.
+        icl = ICLConfig(random_seed=random_seed, sampling_seed=seed)
+        return workspace.predictor("icl", ablation=method.ablation, planner=planner, icl=icl)
     if method.predictor == "recompose":
         cfg = workspace.config.retrieval
         selection = SELECTION_OF.get(method.ablation, "dual")

@@ -4,7 +4,7 @@ A run evaluates every method of a grid on the same scenes: test episode ``i`` of
 env reset with seed ``episode_seed_base + i``, and its initial state (``env.get_state()``) is
 stored in the run directory once, then replayed with ``env.reset(state=...)``. Evaluation seeds
 (3 by default, as in AGNOSTOS) repeat the whole set; a seed changes what is random in a method
-(the random-demo baseline's draw), never the scenes.
+(the random-demo baseline's draw and the LLM's sampling seed), never the scenes.
 """
 
 from __future__ import annotations
@@ -105,7 +105,12 @@ class EvalConfig:
             raise EvalError("llm settings must not name record_path/record_mode: the run directory records")
         from dr_core.llm import LLMSpec
 
-        LLMSpec.from_dict(self.llm)  # validates the backend name and fields
+        spec = LLMSpec.from_dict(self.llm)  # validates the backend name and fields
+        if spec.backend == "embedded":
+            from dr_core.llm.embedded import resolve_runtime
+
+            # The two runtimes give different replies: the run's hash must say which one ran.
+            object.__setattr__(self, "llm", {**self.llm, "runtime": resolve_runtime(spec.runtime)})
 
     @property
     def dr_config(self) -> DRConfig:

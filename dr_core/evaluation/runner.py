@@ -1,13 +1,18 @@
 """Run a grid's episodes: in this process, across local processes, or on a Ray cluster.
 
-Work is split into units (method, task, episode, seed). Every worker builds its own
-:class:`~dr_core.workspace.Workspace` from the run's config and replays the stored test states;
-only the main process writes the run database, one commit per finished episode.
+Work is split into units (method, task, episode, seed). Units of one scene (task, episode) go
+to a worker together: their prompts share long prefixes (the same demos under every sampling
+seed; the dynamic demos of ``ddl`` and ``cdl``), which a local LLM backend then evaluates once.
+Every worker builds its own :class:`~dr_core.workspace.Workspace` from the run's config and
+replays the stored test states; only the main process writes the run database, one commit per
+finished episode.
 """
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing
+import os
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -53,14 +58,29 @@ class RunOutcome:
 
 
 def work_units(config: EvalConfig, methods: list[Method]) -> list[WorkUnit]:
-    """Every unit of a run, interleaving methods so a partial run compares them on the same scenes."""
+    """Every unit of a run, scene by scene (so a partial run compares all methods on the same
+    scenes), and within a scene method by method, its seeds in a row (shared prompt prefixes)."""
     return [
         WorkUnit(method=m.name, task=t, episode=e, seed=s)
         for t in config.tasks
         for e in range(config.episodes)
-        for s in range(config.seeds)
         for m in methods
+        for s in range(config.seeds)
     ]
+
+
+def scene_groups(units: list[WorkUnit]) -> list[list[WorkUnit]]:
+    """``units`` cut into runs of one scene (task, episode), order kept."""
+    return [list(g) for _, g in itertools.groupby(units, key=lambda u: (u.task, u.episode))]
+
+
+def threads_per_worker(workers: int) -> int:
+    """Split this machine's cores between worker processes (each LLM uses its share)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, cores // workers)
 
 
 class EpisodeWorker:
@@ -164,14 +184,24 @@ class EpisodeWorker:
 _WORKER: EpisodeWorker | None = None
 
 
-def _init_worker(config: dict[str, Any], run_dir: str, record_mode: str) -> None:
+def _init_worker(config: dict[str, Any], run_dir: str, record_mode: str, threads: int) -> None:
     global _WORKER
+    from dr_core.llm.llama_cpp_local import THREADS_ENV
+
+    # Without this, every worker's llama.cpp / torch would use all cores and they would contend.
+    os.environ.setdefault(THREADS_ENV, str(threads))
+    try:
+        import torch
+
+        torch.set_num_threads(threads)
+    except ImportError:
+        pass
     _WORKER = EpisodeWorker(EvalConfig.from_dict(config), run_dir, record_mode)
 
 
-def _run_unit(unit: WorkUnit) -> dict[str, Any]:
+def _run_group(units: list[WorkUnit]) -> list[dict[str, Any]]:
     assert _WORKER is not None, "worker not initialised"
-    return _WORKER.run(unit).to_dict()
+    return [_WORKER.run(u).to_dict() for u in units]
 
 
 def _in_process(worker: EpisodeWorker, units: list[WorkUnit]) -> Iterator[EpisodeRow]:
@@ -186,31 +216,33 @@ def _in_pool(config: EvalConfig, run_dir: Path, record_mode: str, units: list[Wo
         max_workers=workers,
         mp_context=ctx,
         initializer=_init_worker,
-        initargs=(config.to_dict(), str(run_dir), record_mode),
+        initargs=(config.to_dict(), str(run_dir), record_mode, threads_per_worker(workers)),
     )
     try:
-        # Keep only a few units in flight, so an interruption abandons little work.
+        # One scene per task, and one queued behind each worker, so an interruption abandons
+        # little work.
         pending: set[Any] = set()
-        it = iter(units)
-        for u in it:
-            pending.add(pool.submit(_run_unit, u))
+        it = iter(scene_groups(units))
+        for g in it:
+            pending.add(pool.submit(_run_group, g))
             if len(pending) >= 2 * workers:
                 break
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for f in done:
                 try:
-                    row = f.result()
+                    rows = f.result()
                 except BrokenProcessPool:
                     raise EvalError(
                         "a worker process died (out of memory, or it could not build its workspace); "
                         "finished episodes are stored: run with --workers 1 to see the error, then "
                         "--resume"
                     ) from None
-                yield EpisodeRow.from_dict(row)
+                for row in rows:
+                    yield EpisodeRow.from_dict(row)
                 nxt = next(it, None)
                 if nxt is not None:
-                    pending.add(pool.submit(_run_unit, nxt))
+                    pending.add(pool.submit(_run_group, nxt))
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
 
@@ -218,13 +250,15 @@ def _in_pool(config: EvalConfig, run_dir: Path, record_mode: str, units: list[Wo
 _RAY_WORKERS: dict[str, EpisodeWorker] = {}
 
 
-def _ray_task(config: dict[str, Any], run_dir: str, record_mode: str, unit: WorkUnit) -> dict[str, Any]:
-    """One unit on a Ray worker process, reusing that process's EpisodeWorker."""
+def _ray_task(
+    config: dict[str, Any], run_dir: str, record_mode: str, units: list[WorkUnit]
+) -> list[dict[str, Any]]:
+    """One scene's units on a Ray worker process, reusing that process's EpisodeWorker."""
     cfg = EvalConfig.from_dict(config)
     key = cfg.config_hash() + run_dir
     if key not in _RAY_WORKERS:
         _RAY_WORKERS[key] = EpisodeWorker(cfg, run_dir, record_mode)
-    return _RAY_WORKERS[key].run(unit).to_dict()
+    return [_RAY_WORKERS[key].run(u).to_dict() for u in units]
 
 
 def _on_ray(config: EvalConfig, run_dir: Path, record_mode: str, units: list[WorkUnit], address: str):
@@ -237,11 +271,12 @@ def _on_ray(config: EvalConfig, run_dir: Path, record_mode: str, units: list[Wor
         ray.init(address=None if address == "local" else address, include_dashboard=False)
     remote = ray.remote(_ray_task)
     args = (config.to_dict(), str(run_dir.resolve()), record_mode)
-    refs = [remote.remote(*args, u) for u in units]
+    refs = [remote.remote(*args, g) for g in scene_groups(units)]
     try:
         while refs:
             done, refs = ray.wait(refs, num_returns=1)
-            yield EpisodeRow.from_dict(ray.get(done[0]))
+            for row in ray.get(done[0]):
+                yield EpisodeRow.from_dict(row)
     finally:
         for r in refs:
             ray.cancel(r)

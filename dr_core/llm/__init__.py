@@ -27,7 +27,7 @@ from dr_core.llm.constraints import (
     SkillLabelConstraint,
     SkillPlanConstraint,
 )
-from dr_core.llm.embedded import EmbeddedLLM
+from dr_core.llm.embedded import EmbeddedLlamaCpp, EmbeddedLLM, make_embedded
 from dr_core.llm.exceptions import (
     BackendUnavailableError,
     ConstraintFailedError,
@@ -39,6 +39,7 @@ from dr_core.llm.exceptions import (
     LLMTimeoutError,
     ReplayMissError,
 )
+from dr_core.llm.llama_cpp_local import LlamaCppClient
 from dr_core.llm.openai_compat import OpenAICompatClient
 from dr_core.llm.recording import RecordingClient, ReplyStore
 from dr_core.llm.registry import BACKENDS, LLMSpec, make_llm
@@ -55,6 +56,7 @@ __all__ = [
     "ConstraintFailedError",
     "ConstraintViolation",
     "EmbeddedLLM",
+    "EmbeddedLlamaCpp",
     "GenerationSettings",
     "GrammarConstraint",
     "GrammarLogitsProcessor",
@@ -65,6 +67,7 @@ __all__ = [
     "LLMServerError",
     "LLMSpec",
     "LLMTimeoutError",
+    "LlamaCppClient",
     "OpenAICompatClient",
     "OutputConstraint",
     "RecordingClient",
@@ -74,6 +77,7 @@ __all__ = [
     "SkillPlanConstraint",
     "TransformersClient",
     "TransformersVLMClient",
+    "make_embedded",
     "make_llm",
     "request_key",
     "system_user",

@@ -268,3 +268,73 @@ class Automaton:
 
     def matches(self, text: str) -> bool:
         return self.is_accepting(self.walk(self.start, text))
+
+
+# -- GBNF ---------------------------------------------------------------------------------------
+
+
+def to_gbnf(node: Node) -> str:
+    """The same grammar in llama.cpp's GBNF, as one ``root`` rule (what the llama.cpp backend
+    compiles into a native sampler grammar)."""
+    return f"root ::= {_gbnf(node)}\n"
+
+
+def _gbnf(node: Node) -> str:
+    if isinstance(node, Chars):
+        return _gbnf_class(node.chars)
+    if isinstance(node, Seq):
+        # Runs of single characters become one quoted literal, which GBNF reads fastest.
+        out: list[str] = []
+        run = ""
+        for p in _flat(node):
+            if isinstance(p, Chars) and len(p.chars) == 1:
+                run += next(iter(p.chars))
+                continue
+            if run:
+                out.append(_gbnf_literal(run))
+                run = ""
+            out.append(f"({_gbnf(p)})" if isinstance(p, Alt) else _gbnf(p))
+        if run:
+            out.append(_gbnf_literal(run))
+        return " ".join(out) if out else '""'
+    if isinstance(node, Alt):
+        return " | ".join(_gbnf(o) for o in node.options)
+    inner = f"({_gbnf(node.node)})"
+    if (node.min, node.max) == (0, 1):
+        return inner + "?"
+    bounds = f"{node.min}" if node.min == node.max else f"{node.min},{node.max}"
+    return inner + "{" + bounds + "}"
+
+
+def _flat(node: Seq) -> list[Node]:
+    out: list[Node] = []
+    for p in node.parts:
+        out.extend(_flat(p) if isinstance(p, Seq) else [p])
+    return out
+
+
+_GBNF_ESCAPES = {'"': '\\"', "\\": "\\\\", "\n": "\\n", "\r": "\\r", "\t": "\\t"}
+
+
+def _gbnf_literal(text: str) -> str:
+    return '"' + "".join(_GBNF_ESCAPES.get(c, c) for c in text) + '"'
+
+
+def _gbnf_class(chars: frozenset[str]) -> str:
+    if len(chars) == 1:
+        return _gbnf_literal(next(iter(chars)))
+    cs, out, i = sorted(chars), [], 0
+    while i < len(cs):  # runs of three or more consecutive characters become a range: [0-9]
+        j = i
+        while j + 1 < len(cs) and ord(cs[j + 1]) == ord(cs[j]) + 1:
+            j += 1
+        if j - i >= 2:
+            out.append(f"{_gbnf_class_char(cs[i])}-{_gbnf_class_char(cs[j])}")
+        else:
+            out.extend(_gbnf_class_char(c) for c in cs[i : j + 1])
+        i = j + 1
+    return "[" + "".join(out) + "]"
+
+
+def _gbnf_class_char(c: str) -> str:
+    return "\\" + c if c in "\\]^-[" else _GBNF_ESCAPES.get(c, c)

@@ -10,10 +10,12 @@ from typing import Any
 from dr_core.llm.base import LLMClient
 from dr_core.llm.exceptions import LLMConfigError
 
-BACKENDS = ("embedded", "transformers", "transformers-vlm", "openai")
+BACKENDS = ("embedded", "llama-cpp", "transformers", "transformers-vlm", "openai")
 ALIASES = {
     "default": "embedded",
     "smollm2": "embedded",
+    "llamacpp": "llama-cpp",
+    "gguf": "llama-cpp",
     "hf": "transformers",
     "local": "transformers",
     "vlm": "transformers-vlm",
@@ -29,8 +31,10 @@ class LLMSpec:
     """Which LLM to use and how. Fields a backend does not use are ignored by it.
 
     backend: one of :data:`BACKENDS` (or an alias). model: id or local folder (transformers),
-    served model name (openai). record_path / record_mode: wrap the client in a
-    :class:`~dr_core.llm.recording.RecordingClient`.
+    a ``.gguf`` file (llama-cpp), served model name (openai). runtime: the embedded model's
+    runtime (auto, llama-cpp, transformers). threads / n_ctx: llama.cpp's CPU threads (default:
+    all cores, or ``DR_LLM_THREADS``) and context. record_path / record_mode: wrap the client
+    in a :class:`~dr_core.llm.recording.RecordingClient`.
     """
 
     backend: str = "embedded"
@@ -42,6 +46,9 @@ class LLMSpec:
     device: str = "auto"
     dtype: str = "auto"
     gguf_file: str | None = None
+    runtime: str = "auto"
+    threads: int | None = None
+    n_ctx: int = 8192
     prefix_cache: bool = True
     max_attempts: int = 3
     record_path: str | None = None
@@ -74,9 +81,27 @@ def canonical_backend(name: str) -> str:
 
 
 def _embedded(s: LLMSpec) -> LLMClient:
-    from dr_core.llm.embedded import EmbeddedLLM
+    from dr_core.llm.embedded import make_embedded
 
-    return EmbeddedLLM(device=s.device, prefix_cache=s.prefix_cache, max_attempts=s.max_attempts)
+    return make_embedded(
+        runtime=s.runtime,
+        device=s.device,
+        prefix_cache=s.prefix_cache,
+        threads=s.threads,
+        max_attempts=s.max_attempts,
+    )
+
+
+def _llama_cpp(s: LLMSpec) -> LLMClient:
+    from dr_core.llm.llama_cpp_local import LlamaCppClient
+
+    if not s.model:
+        raise LLMConfigError(
+            "backend 'llama-cpp' needs model= (a .gguf file, e.g. llama-cpp:/models/qwen2.5-7b.gguf)"
+        )
+    return LlamaCppClient(
+        s.model, n_ctx=s.n_ctx, threads=s.threads, prefix_cache=s.prefix_cache, max_attempts=s.max_attempts
+    )
 
 
 def _transformers(s: LLMSpec) -> LLMClient:
@@ -117,6 +142,7 @@ def _openai(s: LLMSpec) -> LLMClient:
 
 _FACTORIES: dict[str, Callable[[LLMSpec], LLMClient]] = {
     "embedded": _embedded,
+    "llama-cpp": _llama_cpp,
     "transformers": _transformers,
     "transformers-vlm": _vlm,
     "openai": _openai,

@@ -44,9 +44,12 @@ class ICLConfig:
     skills: bool = True  # skill-augmented prompt (True) or the X-ICM prompt (False)
     retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
     random_seed: int = 42
+    sampling_seed: int | None = 0  # the LLM sampler's seed (evaluation seed s samples with seed s)
     max_actions: int = 10
     constrained: bool = True  # force the reply into the action grammar
-    max_new_tokens: int = 256
+    # X-ICM uses 256, but SmolLM2 and Qwen2.5 spend a token per digit, so a reply of
+    # max_actions=10 long actions takes up to ~290 tokens: the grammar's longest reply must fit.
+    max_new_tokens: int = 320
     temperature: float = 0.1
 
     def __post_init__(self) -> None:
@@ -157,7 +160,9 @@ class ICLPredictor:
             from dr_core.llm.constraints import ActionListConstraint
 
             constraint = ActionListConstraint(max_actions=cfg.max_actions, upper=self.codec.upper)
-        settings = GenerationSettings(max_new_tokens=cfg.max_new_tokens, temperature=cfg.temperature)
+        settings = GenerationSettings(
+            max_new_tokens=cfg.max_new_tokens, temperature=cfg.temperature, seed=cfg.sampling_seed
+        )
         t = time.perf_counter()
         try:
             completion = self.llm.complete(system_user(prompt.system, prompt.user), settings, constraint)

@@ -1,0 +1,359 @@
+"""llama.cpp backend: any GGUF chat model through llama-cpp-python, on CPU, offline.
+
+On a 2-core CPU it decodes the embedded SmolLM2 several times faster than transformers
+(``benchmarks/bench_llm.py``), and it runs a user's own quantised 7B GGUF on a laptop.
+
+- The reply grammar is compiled from the same :mod:`dr_core.llm.grammar` description as the
+  other backends (:func:`~dr_core.llm.grammar.to_gbnf`), so llama.cpp's native sampler enforces it.
+- Prefix reuse: llama.cpp keeps the KV cache of the last request and re-evaluates only the new
+  tail of a prompt. On top of that, :class:`PrefixStateCache` keeps a few saved states, so a
+  prompt that shares its start with any recent one (the same demos under another query, the
+  same prompt under another sampling seed) skips the shared part.
+- Loaded models are cached per process, keyed by file, context size and thread count.
+- :func:`requantize` re-encodes a GGUF once (e.g. Q4_1 -> Q8_0): llama.cpp has fast repacked CPU
+  kernels for Q8_0/Q4_0 but not Q4_1, and Q8_0 holds every Q4_1 value almost exactly.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from dr_core.llm.base import BaseClient, ChatMessage, Completion, GenerationSettings
+from dr_core.llm.constraints import OutputConstraint
+from dr_core.llm.exceptions import BackendUnavailableError, LLMConfigError, LLMError
+
+INSTALL_HINT = "pip install llama-cpp-python (it compiles llama.cpp: a C++ compiler and ~5 minutes)"
+THREADS_ENV = "DR_LLM_THREADS"  # threads per process; the evaluation pool sets it per worker
+
+_MODELS: dict[tuple[str, int, int], Any] = {}
+_LOAD_LOCK = threading.Lock()
+
+
+def llama_cpp_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("llama_cpp") is not None
+
+
+def require_llama_cpp() -> Any:
+    try:
+        import llama_cpp
+    except ImportError as e:
+        raise BackendUnavailableError(
+            f"the llama.cpp backend needs llama-cpp-python ({e}); {INSTALL_HINT}"
+        ) from None
+    return llama_cpp
+
+
+def default_threads() -> int:
+    """``DR_LLM_THREADS`` when set, else every core this process may run on."""
+    raw = os.environ.get(THREADS_ENV, "").strip()
+    if raw:
+        try:
+            n = int(raw)
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise LLMConfigError(f"{THREADS_ENV} must be an integer >= 1, got {raw!r}")
+        return n
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def load_gguf(path: str, *, n_ctx: int, threads: int) -> Any:
+    """A ``llama_cpp.Llama`` for ``path``, loaded once per process."""
+    llama_cpp = require_llama_cpp()
+    key = (str(path), n_ctx, threads)
+    with _LOAD_LOCK:
+        if key not in _MODELS:
+            if not Path(path).is_file():
+                raise BackendUnavailableError(f"GGUF file not found: {path}")
+            try:
+                _MODELS[key] = llama_cpp.Llama(
+                    model_path=str(path),
+                    n_ctx=n_ctx,
+                    n_threads=threads,
+                    n_threads_batch=threads,
+                    flash_attn=True,  # ~20% faster prompt evaluation on CPU, same results
+                    # A saved state copies the logits buffer (n_batch x vocab floats): 128 keeps a
+                    # state of SmolLM2 near 50 MB instead of 150, at the same CPU speed.
+                    n_batch=128,
+                    verbose=False,
+                )
+            except (ValueError, RuntimeError) as e:
+                raise BackendUnavailableError(f"llama.cpp could not load {path}: {e}") from None
+        return _MODELS[key]
+
+
+QUANT_TYPES = ("q8_0", "q4_0", "f16")
+
+
+def requantize(src: str | Path, dst: str | Path, kind: str = "q8_0") -> Path:
+    """Write ``src`` re-encoded as ``kind`` to ``dst`` (once: an existing ``dst`` is kept).
+
+    The file appears whole or not at all (written next to ``dst``, then renamed), so two
+    processes starting at once never load half a file.
+    """
+    import ctypes
+
+    llama_cpp = require_llama_cpp()
+    dst = Path(dst)
+    if dst.is_file():
+        return dst
+    if kind not in QUANT_TYPES:
+        raise LLMConfigError(f"unknown GGUF type {kind!r}; valid: {', '.join(QUANT_TYPES)}")
+    ftype = getattr(llama_cpp, f"LLAMA_FTYPE_MOSTLY_{kind.upper()}")
+    params = llama_cpp.llama_model_quantize_default_params()
+    params.ftype = ftype
+    params.allow_requantize = True
+    params.nthread = default_threads()
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_name(f"{dst.name}.{os.getpid()}.partial")
+    with _quiet_native_output():  # llama.cpp prints a line per tensor
+        rc = llama_cpp.llama_model_quantize(str(src).encode(), str(tmp).encode(), ctypes.byref(params))
+    if rc != 0 or not tmp.is_file():
+        tmp.unlink(missing_ok=True)
+        raise BackendUnavailableError(f"llama.cpp could not re-encode {src} as {kind} (code {rc})")
+    tmp.replace(dst)
+    return dst
+
+
+@contextmanager
+def _quiet_native_output() -> Iterator[None]:
+    """Send the C library's stdout/stderr to /dev/null for a moment (Python's own streams too)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
+
+
+def common_prefix(a: Sequence[int], b: Sequence[int]) -> int:
+    n = 0
+    for x, y in zip(a, b, strict=False):
+        if x != y:
+            break
+        n += 1
+    return n
+
+
+class PrefixStateCache:
+    """A few saved llama.cpp states (KV cache and tokens), least recently used evicted first.
+
+    ``best(tokens)`` returns the state sharing the longest prefix with ``tokens``. A state of
+    SmolLM2 over a 2k-token prompt is ~70 MB (its KV cache and llama-cpp-python's logits
+    buffer), hence the byte budget.
+    """
+
+    def __init__(self, capacity_bytes: int):
+        self.capacity_bytes = capacity_bytes
+        self._states: OrderedDict[tuple[int, ...], Any] = OrderedDict()
+
+    def __len__(self) -> int:
+        return len(self._states)
+
+    def best(self, tokens: Sequence[int]) -> tuple[Any, int]:
+        best_key, best_n = None, 0
+        for key in self._states:
+            n = common_prefix(key, tokens)
+            if n > best_n:
+                best_key, best_n = key, n
+        if best_key is None:
+            return None, 0
+        self._states.move_to_end(best_key)
+        return self._states[best_key], best_n
+
+    def put(self, tokens: Sequence[int], state: Any) -> None:
+        key = tuple(tokens)
+        self._states[key] = state
+        self._states.move_to_end(key)
+        while len(self._states) > 1 and self.nbytes > self.capacity_bytes:
+            self._states.popitem(last=False)
+
+    @property
+    def nbytes(self) -> int:
+        return sum(_state_bytes(s) for s in self._states.values())
+
+
+def _state_bytes(state: Any) -> int:
+    return int(getattr(state, "llama_state_size", 0)) + int(
+        getattr(getattr(state, "scores", None), "nbytes", 0)
+    )
+
+
+class LlamaCppClient(BaseClient):
+    """A GGUF chat model through llama.cpp.
+
+    Args:
+        model: path of a ``.gguf`` file.
+        n_ctx: context window in tokens (prompt + reply).
+        threads: CPU threads (default: ``DR_LLM_THREADS``, else all available cores).
+        prefix_cache: reuse saved states for shared prompt prefixes.
+        state_cache_mb: memory for saved states (0 keeps only llama.cpp's own last request).
+        name_as: the model name in completions and record keys (default: the file path).
+        max_attempts: validate-and-retry rounds for constrained requests.
+    """
+
+    name = "llama-cpp"
+
+    def __init__(
+        self,
+        model: str,
+        *,
+        n_ctx: int = 8192,
+        threads: int | None = None,
+        prefix_cache: bool = True,
+        state_cache_mb: int = 1024,
+        name_as: str | None = None,
+        max_attempts: int = 3,
+    ):
+        super().__init__(max_attempts=max_attempts)
+        if not model:
+            raise LLMConfigError("the llama.cpp backend needs model= (a .gguf file path)")
+        if n_ctx < 256:
+            raise LLMConfigError(f"n_ctx must be >= 256, got {n_ctx}")
+        if threads is not None and threads < 1:
+            raise LLMConfigError(f"threads must be >= 1, got {threads}")
+        self.path = str(model)
+        self.model = name_as or str(model)
+        self.n_ctx = n_ctx
+        self.threads = threads
+        self.prefix_cache = prefix_cache
+        self.states = PrefixStateCache(state_cache_mb << 20) if prefix_cache and state_cache_mb > 0 else None
+        self._formatter: Any = None
+        self._lock = threading.Lock()
+
+    def model_file(self) -> str:
+        """The GGUF file to load (a subclass may derive it from ``path`` on first use)."""
+        return self.path
+
+    def load(self) -> Any:
+        llm = load_gguf(self.model_file(), n_ctx=self.n_ctx, threads=self.threads or default_threads())
+        if self._formatter is None:
+            self._formatter = _chat_formatter(llm)
+        return llm
+
+    def count_tokens(self, text: str) -> int:
+        """Tokens of ``text`` under this model's tokenizer (for prompt-size reports)."""
+        return len(self.load().tokenize(text.encode("utf-8"), add_bos=False, special=True))
+
+    def prompt_tokens(self, messages: Sequence[ChatMessage]) -> list[int]:
+        """The prompt token ids of a conversation, through the model's chat template."""
+        llm = self.load()
+        if self._formatter is None:  # no template in the GGUF: a plain transcript
+            body = "".join(f"{m.role.capitalize()}: {m.content}\n" for m in messages) + "Assistant:"
+            return llm.tokenize(body.encode("utf-8"), add_bos=True, special=True)
+        r = self._formatter(messages=[{"role": m.role, "content": m.content} for m in messages])
+        return llm.tokenize(r.prompt.encode("utf-8"), add_bos=not r.added_special, special=True)
+
+    def _generate(
+        self,
+        messages: list[ChatMessage],
+        settings: GenerationSettings,
+        constraint: OutputConstraint | None,
+    ) -> Completion:
+        if any(m.images for m in messages):
+            raise LLMConfigError(f"{self.model!r} is a text model; images need a vision backend")
+        llama_cpp = require_llama_cpp()
+        llm = self.load()
+        t0 = time.perf_counter()
+        with self._lock:
+            tokens = self.prompt_tokens(messages)
+            if len(tokens) + settings.max_new_tokens > self.n_ctx:
+                raise LLMError(
+                    f"{self.model}: the prompt has {len(tokens)} tokens and the reply may take "
+                    f"{settings.max_new_tokens}, more than the context of {self.n_ctx}; use fewer demos "
+                    "or a larger n_ctx"
+                )
+            reused = self._restore_prefix(llm, tokens)
+            grammar = _grammar(llama_cpp, constraint)
+            try:
+                out = llm.create_completion(
+                    tokens,
+                    max_tokens=settings.max_new_tokens,
+                    temperature=settings.temperature,  # 0 = greedy
+                    top_p=settings.top_p,
+                    top_k=0,  # no top-k / min-p cut: the same sampling as the transformers backend
+                    min_p=0.0,
+                    repeat_penalty=1.0,
+                    seed=settings.seed,
+                    stop=list(settings.stop),
+                    grammar=grammar,
+                )
+            except (RuntimeError, ValueError) as e:
+                llm.reset()  # a half-evaluated context must not be reused
+                raise LLMError(f"{self.model}: generation failed ({type(e).__name__}: {e})") from e
+            if self.states is not None and reused < len(tokens) - 1:
+                self.states.put(llm.input_ids[: llm.n_tokens].tolist(), llm.save_state())
+        choice = out["choices"][0]
+        usage = out.get("usage", {})
+        return Completion(
+            text=choice["text"],
+            model=self.model,
+            backend=self.name,
+            prompt_tokens=usage.get("prompt_tokens", len(tokens)),
+            completion_tokens=usage.get("completion_tokens"),
+            latency_s=time.perf_counter() - t0,
+            finish_reason=choice.get("finish_reason"),
+            cached_prefix_tokens=reused,
+            guided="gbnf" if grammar is not None else None,
+        )
+
+    def _restore_prefix(self, llm: Any, tokens: list[int]) -> int:
+        """Load the saved state that shares most of ``tokens``; return the shared length."""
+        live = common_prefix(llm.input_ids[: llm.n_tokens].tolist(), tokens) if self.prefix_cache else 0
+        if not self.prefix_cache:
+            llm.reset()
+        if self.states is None:
+            return live
+        state, saved = self.states.best(tokens)
+        if state is not None and saved > live:
+            llm.load_state(state)
+            return saved
+        return live
+
+
+def _grammar(llama_cpp: Any, constraint: OutputConstraint | None) -> Any:
+    """The compiled GBNF grammar of a constraint (None: validate-and-retry only)."""
+    from dr_core.llm.grammar import to_gbnf
+
+    if constraint is None or not hasattr(constraint, "grammar"):
+        return None
+    g = constraint.__dict__.get("_gbnf_grammar")
+    if g is None:
+        node = constraint.grammar()
+        g = llama_cpp.LlamaGrammar.from_string(to_gbnf(node), verbose=False)
+        constraint.__dict__["_gbnf_grammar"] = g  # compiled once per constraint object
+    return g
+
+
+def _chat_formatter(llm: Any) -> Any:
+    template = llm.metadata.get("tokenizer.chat_template")
+    if not template:
+        return None
+    from llama_cpp.llama_chat_format import Jinja2ChatFormatter
+
+    def text(token_id: int) -> str:
+        return llm.detokenize([token_id], special=True).decode("utf-8", "replace") if token_id >= 0 else ""
+
+    return Jinja2ChatFormatter(
+        template=template, eos_token=text(llm.token_eos()), bos_token=text(llm.token_bos())
+    )
