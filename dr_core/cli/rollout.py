@@ -14,8 +14,19 @@ from dr_core.workspace import PLANNERS, PREDICTORS, BackendConfig, Workspace
 
 def add_backend_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("backends")
-    g.add_argument("--llm", default="embedded", help="embedded (default, offline), transformers, openai")
-    g.add_argument("--llm-model", help="model id or local folder (transformers), served name (openai)")
+    g.add_argument(
+        "--llm", default="embedded", help="embedded (default, offline), llama-cpp, transformers, openai"
+    )
+    g.add_argument(
+        "--llm-model",
+        help="model id or local folder (transformers), .gguf file (llama-cpp), served name (openai)",
+    )
+    g.add_argument(
+        "--llm-runtime",
+        default="auto",
+        choices=["auto", "llama-cpp", "transformers"],
+        help="runtime of the embedded model (auto: llama.cpp when installed)",
+    )
     g.add_argument("--llm-base-url", help="OpenAI-compatible endpoint, e.g. http://127.0.0.1:8000/v1")
     g.add_argument("--record", type=Path, help="record LLM replies to (or replay them from) this .jsonl file")
     g.add_argument(
@@ -38,7 +49,9 @@ def add_backend_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def backends_from_args(args: argparse.Namespace) -> BackendConfig:
-    llm = {"backend": args.llm}
+    llm: dict[str, str] = {"backend": args.llm}
+    if args.llm_runtime != "auto":
+        llm["runtime"] = args.llm_runtime
     if args.llm_model:
         llm["model"] = args.llm_model
     if args.llm_base_url:

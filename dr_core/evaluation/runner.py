@@ -11,6 +11,7 @@ finished episode.
 from __future__ import annotations
 
 import itertools
+import json
 import multiprocessing
 import os
 import time
@@ -100,6 +101,7 @@ class EpisodeWorker:
             BackendConfig(llm=config.llm, encoder=config.encoder, planner=config.planner),
         )
         self._llm = llm  # an injected client (tests, custom backends): in-process runs only
+        self._memos: dict[str, Any] = {}  # one greedy-reply memo per LLM of the grid
         self._envs: dict[tuple[str, bool], Any] = {}
 
     def close(self) -> None:
@@ -120,8 +122,14 @@ class EpisodeWorker:
         backends = BackendConfig(llm=dict(m.llm), encoder=m.encoder, planner=self.config.planner)
         view = self.workspace.derive(config=m.dr_config(self.config.dr_config), backends=backends)
         if m.uses_llm_for_actions or self.config.planner == "llm":
-            # The model is built once per worker; each episode gets its own reply file.
-            inner = self._llm if self._llm is not None else view.llm()
+            # The model is built once per worker, behind one memo of greedy replies (the same
+            # prompt under another seed is answered once); each episode gets its own reply file.
+            key = json.dumps(dict(m.llm), sort_keys=True, default=str)
+            if key not in self._memos:
+                from dr_core.llm.memo import MemoClient
+
+                self._memos[key] = MemoClient(self._llm if self._llm is not None else view.llm())
+            inner = self._memos[key]
             path = record_path(self.run_dir, m.name, unit.task, unit.episode, unit.seed)
             llm = {**m.llm, "record_path": str(path), "record_mode": self.record_mode}
             view = view.derive(backends=replace(backends, llm=llm))

@@ -506,17 +506,21 @@ class GrammarLogitsProcessor:
         self._rows[row] = (len(generated), st)
         return st
 
+    def step_key(self, row: int, generated: Sequence[int]) -> tuple[int, int | None]:
+        """(automaton state, token budget or None) of a row: what its mask depends on."""
+        st = self.state_of(row, generated)
+        budget = None
+        if self.max_new_tokens is not None:
+            # Tokens left after this one; far from the limit it cannot bite (cache one mask).
+            left = self.max_new_tokens - len(generated) - 1
+            budget = left if left < self._max_distance(st) else None
+        return st, budget
+
     def __call__(self, input_ids: Any, scores: Any) -> Any:
         import torch
 
         for row in range(input_ids.shape[0]):
-            generated = input_ids[row, self.prompt_len :].tolist()
-            st = self.state_of(row, generated)
-            budget = None
-            if self.max_new_tokens is not None:
-                # Tokens left after this one; far from the limit it cannot bite (cache one mask).
-                left = self.max_new_tokens - len(generated) - 1
-                budget = left if left < self._max_distance(st) else None
+            st, budget = self.step_key(row, input_ids[row, self.prompt_len :].tolist())
             key = (st, budget, scores.shape[-1], str(scores.device))
             mask = self._masks.get(key)
             if mask is None:
@@ -526,3 +530,20 @@ class GrammarLogitsProcessor:
                 self._masks[key] = mask
             scores[row] = scores[row] + mask
         return scores
+
+
+class NumpyGrammarProcessor(GrammarLogitsProcessor):
+    """The same grammar mask for llama-cpp-python: one row of numpy logits in vocabulary order,
+    ``input_ids`` being the prompt and the reply so far."""
+
+    def __call__(self, input_ids: Any, scores: Any) -> Any:
+        import numpy as np
+
+        st, budget = self.step_key(0, [int(t) for t in input_ids[self.prompt_len :]])
+        key = (st, budget, scores.shape[-1])
+        mask = self._masks.get(key)
+        if mask is None:
+            mask = np.full(scores.shape[-1], -np.inf, dtype=scores.dtype)
+            mask[[i for i in self.allowed(st, budget) if i < scores.shape[-1]]] = 0.0
+            self._masks[key] = mask
+        return scores + mask

@@ -50,7 +50,9 @@ class ICLConfig:
     # X-ICM uses 256, but SmolLM2 and Qwen2.5 spend a token per digit, so a reply of
     # max_actions=10 long actions takes up to ~290 tokens: the grammar's longest reply must fit.
     max_new_tokens: int = 320
-    temperature: float = 0.1
+    # X-ICM samples at temperature 0.1 with top_p 0.001, which keeps only the likeliest token:
+    # greedy decoding, which is what 0 means here.
+    temperature: float = 0.0
 
     def __post_init__(self) -> None:
         if self.selection not in SELECTIONS:

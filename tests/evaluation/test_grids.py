@@ -105,3 +105,15 @@ def test_unknown_predictor_kind():
 
     with pytest.raises(EvalError, match="valid: icl, recompose"):
         build_predictor(Method(name="x", predictor="vla"), None, None, 0)
+
+
+def test_an_evaluation_seed_redraws_the_baseline_and_reseeds_the_llm_sampler(shipped_copy, hashed_llm):
+    from dr_core.workspace import BackendConfig, Workspace
+
+    c = replace(cfg(), library=str(shipped_copy))
+    ws = Workspace(shipped_copy, c.dr_config, BackendConfig(encoder="none", planner="expert"))
+    ws.use_llm(hashed_llm())
+    planner = ws.planner(task="close_drawer", seed=10_000)
+    for m in make_grid(c):
+        p = build_predictor(m, ws, planner, seed=2)
+        assert (p.config.random_seed, p.config.sampling_seed) == (44, 2)

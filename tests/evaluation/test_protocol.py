@@ -76,3 +76,17 @@ def test_test_episodes_are_stored_once_and_replay_the_same_scene(tmp_path, recom
         assert np.allclose(state.position, replayed.objects[name].position, atol=1e-9)
     with pytest.raises(EvalError, match="holds 2 episodes from seed base 10000; this run needs 3"):
         load_or_draw_test_episodes(tmp_path, replace(cfg, episodes=3))
+
+
+def test_the_embedded_runtime_is_resolved_into_the_config_hash():
+    import importlib.util
+
+    from dr_core.evaluation.protocol import EvalConfig
+
+    c = EvalConfig(library="lib", tasks=("close_drawer",))
+    expected = "llama-cpp" if importlib.util.find_spec("llama_cpp") else "transformers"
+    assert c.llm == {"backend": "embedded", "runtime": expected}
+    t = EvalConfig(
+        library="lib", tasks=("close_drawer",), llm={"backend": "embedded", "runtime": "transformers"}
+    )
+    assert t.config_hash() != c.config_hash() or expected == "transformers"

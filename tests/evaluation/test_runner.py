@@ -141,3 +141,29 @@ def test_a_missing_library_fails_before_the_run_dir_exists(tmp_path, recompose_c
     with pytest.raises(Exception, match="no library at"):
         run_evaluation(replace(recompose_config, library=str(tmp_path / "none")), tmp_path / "run")
     assert not (tmp_path / "run").exists()
+
+
+def test_units_go_scene_by_scene_with_each_methods_seeds_in_a_row(recompose_config):
+    from dr_core.evaluation.grids import make_grid
+    from dr_core.evaluation.runner import scene_groups, work_units
+
+    units = work_units(recompose_config, make_grid(recompose_config))
+    assert [(u.method, u.seed) for u in units[:4]] == [
+        ("recompose/bs", 0),
+        ("recompose/bs", 1),
+        ("recompose/ddl", 0),
+        ("recompose/ddl", 1),
+    ]  # the same prompt under every seed, back to back: a local LLM evaluates it once
+    groups = scene_groups(units)
+    assert [len(g) for g in groups] == [6, 6]  # 3 methods x 2 seeds per scene
+    assert {(u.task, u.episode) for u in groups[0]} == {("close_drawer", 0)}
+    assert [u for g in groups for u in g] == units
+
+
+def test_workers_share_the_cores(monkeypatch):
+    import os
+
+    from dr_core.evaluation.runner import threads_per_worker
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
+    assert [threads_per_worker(w) for w in (1, 2, 3, 8)] == [4, 2, 1, 1]
