@@ -72,9 +72,12 @@ def main() -> None:
             f"{best_prompt:6.0f} tok/s   constrained decoding {best_gen:5.1f} tok/s",
             flush=True,
         )
-    base = rows[0][3]
-    for name, _, _, p, _ in rows[1:]:
-        print(f"{name}: prompt evaluation {p / base:.1f}x transformers")
+    base_p, base_g = rows[0][3], rows[0][4]
+    for name, _, _, p, g in rows[1:]:
+        print(
+            f"{name}: prompt evaluation {p / base_p:.1f}x, "
+            f"constrained decoding {g / base_g:.1f}x transformers"
+        )
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ INSTALL_HINT = "pip install llama-cpp-python (it compiles llama.cpp: a C++ compi
 THREADS_ENV = "DR_LLM_THREADS"  # threads per process; the evaluation pool sets it per worker
 
 _MODELS: dict[tuple[str, int, int], Any] = {}
+_MODEL_LOCKS: dict[int, threading.Lock] = {}  # id(model) -> lock: one request at a time per model
 _LOAD_LOCK = threading.Lock()
 
 
@@ -78,6 +79,7 @@ def _close_models() -> None:
     # its destructors call already-cleared globals and print a TypeError at exit.
     while _MODELS:
         _, llm = _MODELS.popitem()
+        _MODEL_LOCKS.pop(id(llm), None)
         llm.close()
 
 
@@ -105,6 +107,7 @@ def load_gguf(path: str, *, n_ctx: int, threads: int) -> Any:
                 )
             except (ValueError, RuntimeError) as e:
                 raise BackendUnavailableError(f"llama.cpp could not load {path}: {e}") from None
+            _MODEL_LOCKS[id(_MODELS[key])] = threading.Lock()
         return _MODELS[key]
 
 
@@ -245,6 +248,10 @@ class LlamaCppClient(BaseClient):
             raise LLMConfigError(f"n_ctx must be >= 256, got {n_ctx}")
         if threads is not None and threads < 1:
             raise LLMConfigError(f"threads must be >= 1, got {threads}")
+        if not Path(model).is_file():  # checked now, so a settings form reports it, not a rollout
+            raise BackendUnavailableError(
+                f"GGUF file not found: {model}; give the path of a local .gguf file"
+            )
         self.path = str(model)
         self.model = name_as or str(model)
         self.n_ctx = n_ctx
@@ -253,7 +260,6 @@ class LlamaCppClient(BaseClient):
         self.states = PrefixStateCache(state_cache_mb << 20) if prefix_cache and state_cache_mb > 0 else None
         self._formatter: Any = None
         self._vocab: GGUFVocab | None = None
-        self._lock = threading.Lock()
 
     def model_file(self) -> str:
         """The GGUF file to load (a subclass may derive it from ``path`` on first use)."""
@@ -290,7 +296,8 @@ class LlamaCppClient(BaseClient):
         llama_cpp = require_llama_cpp()
         llm = self.load()
         t0 = time.perf_counter()
-        with self._lock:
+        # Clients of one loaded model (the same file and settings) share its context: one at a time.
+        with _MODEL_LOCKS[id(llm)]:
             tokens = self.prompt_tokens(messages)
             if len(tokens) + settings.max_new_tokens > self.n_ctx:
                 raise LLMError(

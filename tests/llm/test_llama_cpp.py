@@ -85,13 +85,15 @@ def test_the_q8_0_file_is_made_once_in_the_user_cache(llama_embedded):
     assert embedded_q8_path() == p and p.stat().st_mtime_ns == before
 
 
-def test_bad_settings_are_refused_with_the_valid_range():
+def test_bad_settings_are_refused_with_the_valid_range(tmp_path):
+    f = tmp_path / "m.gguf"
+    f.write_bytes(b"GGUF")
     with pytest.raises(LLMConfigError, match="needs model="):
         LlamaCppClient("")
     with pytest.raises(LLMConfigError, match="n_ctx must be >= 256"):
-        LlamaCppClient("/m.gguf", n_ctx=16)
+        LlamaCppClient(str(f), n_ctx=16)
     with pytest.raises(LLMConfigError, match="threads must be >= 1"):
-        LlamaCppClient("/m.gguf", threads=0)
+        LlamaCppClient(str(f), threads=0)
 
 
 def test_threads_env_is_validated(monkeypatch):

@@ -63,7 +63,14 @@ def test_unknown_embedded_runtime_names_the_valid_ones():
         make_llm("embedded", runtime="onnx")
 
 
-def test_llama_cpp_backend_needs_a_gguf_path():
+def test_llama_cpp_backend_needs_an_existing_gguf_file(tmp_path):
+    from dr_core.llm import BackendUnavailableError
+
     with pytest.raises(LLMConfigError, match="needs model="):
         make_llm("llama-cpp")
-    assert make_llm("gguf:/models/qwen.gguf").name == "llama-cpp"
+    with pytest.raises(BackendUnavailableError, match="GGUF file not found: /models/qwen.gguf"):
+        make_llm("gguf:/models/qwen.gguf")
+    f = tmp_path / "m.gguf"
+    f.write_bytes(b"GGUF")
+    c = make_llm(f"gguf:{f}")  # nothing loads until the first request
+    assert c.name == "llama-cpp" and c.model == str(f)

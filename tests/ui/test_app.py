@@ -101,6 +101,14 @@ def test_settings_validate_hyperparameters(client):
     assert "alpha=0.3" in msg and ctx.ws.config.retrieval.k_sim == 10
 
 
+def test_settings_report_a_missing_gguf_file_and_keep_the_backends(client):
+    c, ctx = client
+    before = ctx.ws.backends
+    with pytest.raises(Exception, match="GGUF file not found: /nowhere/qwen.gguf"):
+        c.predict("llama-cpp", "/nowhere/qwen.gguf", "", "none", "expert", api_name="/apply_backends")
+    assert ctx.ws.backends == before
+
+
 def test_the_library_folder_may_be_served(ws):
     # Gradio refuses to serve files outside cwd and /tmp unless allowed: the default library
     # lives in the user cache, so its folder must be allowed at launch.

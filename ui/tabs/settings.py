@@ -7,7 +7,7 @@ from dr_core.workspace import PLANNERS, BackendConfig
 from ui.context import UIContext
 from ui.errors import ui_handler
 
-LLM_BACKENDS = ["embedded", "openai", "transformers"]
+LLM_BACKENDS = ["embedded", "llama-cpp", "openai", "transformers"]
 ENCODERS = ["efficientnet-lite0", "dinov3", "dinov2", "clip", "none"]
 
 
@@ -57,9 +57,12 @@ def build(ctx: UIContext) -> None:
                 LLM_BACKENDS,
                 value=b.llm.get("backend", "embedded"),
                 label="LLM",
-                info="embedded: SmolLM2-135M offline; openai: any OpenAI-compatible server (vLLM)",
+                info="embedded: SmolLM2-135M offline; llama-cpp: a local .gguf; openai: any "
+                "OpenAI-compatible server (vLLM)",
             )
-            model = gr.Textbox(b.llm.get("model") or "", label="model id, local path or served name")
+            model = gr.Textbox(
+                b.llm.get("model") or "", label="model id, local path, .gguf file or served name"
+            )
             url = gr.Textbox(
                 b.llm.get("base_url") or "", label="endpoint base URL", placeholder="http://127.0.0.1:8000/v1"
             )
@@ -97,7 +100,12 @@ def build(ctx: UIContext) -> None:
         public = gr.Textbox(ctx.viser_url, label="public URL of the 3D view")
         public_b = gr.Button("Use this URL")
 
-    apply_b.click(ui_handler(lambda *a: apply_backends(ctx, *a)), [llm, model, url, encoder, planner], b_out)
+    apply_b.click(
+        ui_handler(lambda *a: apply_backends(ctx, *a)),
+        [llm, model, url, encoder, planner],
+        b_out,
+        api_name="apply_backends",
+    )
     hyper_b.click(
         ui_handler(lambda *a: apply_hyper(ctx, *a)),
         [alpha, lam, beta, gamma, k_sim, k_cov, gap_only],
