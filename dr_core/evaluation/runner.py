@@ -77,11 +77,9 @@ def scene_groups(units: list[WorkUnit]) -> list[list[WorkUnit]]:
 
 def threads_per_worker(workers: int) -> int:
     """Split this machine's cores between worker processes (each LLM uses its share)."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cores = os.cpu_count() or 1
-    return max(1, cores // workers)
+    from dr_core.llm.llama_cpp_local import available_cores
+
+    return max(1, available_cores() // workers)
 
 
 class EpisodeWorker:

@@ -152,6 +152,19 @@ class LLMClient(Protocol):
     ) -> Completion: ...
 
 
+class ClientWrapper:
+    """Base of a client that wraps another (record/replay, the greedy memo): it answers to the
+    inner client's name and model, and passes other attributes (``count_tokens``, ...) through."""
+
+    def __init__(self, inner: LLMClient):
+        self.inner = inner
+        self.name = inner.name
+        self.model = inner.model
+
+    def __getattr__(self, item: str) -> Any:
+        return getattr(self.inner, item)
+
+
 class BaseClient:
     """Shared validate-and-retry loop. Backends implement :meth:`_generate` (one attempt).
 

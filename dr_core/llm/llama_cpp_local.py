@@ -26,6 +26,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,9 +37,21 @@ from dr_core.llm.exceptions import BackendUnavailableError, LLMConfigError, LLME
 INSTALL_HINT = "pip install llama-cpp-python (it compiles llama.cpp: a C++ compiler and ~5 minutes)"
 THREADS_ENV = "DR_LLM_THREADS"  # threads per process; the evaluation pool sets it per worker
 
-_MODELS: dict[tuple[str, int, int], Any] = {}
-_MODEL_LOCKS: dict[int, threading.Lock] = {}  # id(model) -> lock: one request at a time per model
 _LOAD_LOCK = threading.Lock()
+
+
+@dataclass
+class LoadedModel:
+    """A loaded GGUF and what every client of it shares: the tokenizer's texts for the grammar
+    masks, the chat template, and one lock (the model has one context: a request at a time)."""
+
+    llm: Any
+    vocab: GGUFVocab
+    formatter: Any  # None: the GGUF has no chat template
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+_MODELS: dict[tuple[str, int, int], LoadedModel] = {}
 
 
 def llama_cpp_available() -> bool:
@@ -57,6 +70,14 @@ def require_llama_cpp() -> Any:
     return llama_cpp
 
 
+def available_cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def default_threads() -> int:
     """``DR_LLM_THREADS`` when set, else every core this process may run on."""
     raw = os.environ.get(THREADS_ENV, "").strip()
@@ -68,23 +89,19 @@ def default_threads() -> int:
         if n < 1:
             raise LLMConfigError(f"{THREADS_ENV} must be an integer >= 1, got {raw!r}")
         return n
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
+    return available_cores()
 
 
 def _close_models() -> None:
     # Free the models while llama_cpp's module is still whole: left to interpreter teardown,
     # its destructors call already-cleared globals and print a TypeError at exit.
     while _MODELS:
-        _, llm = _MODELS.popitem()
-        _MODEL_LOCKS.pop(id(llm), None)
-        llm.close()
+        _, loaded = _MODELS.popitem()
+        loaded.llm.close()
 
 
-def load_gguf(path: str, *, n_ctx: int, threads: int) -> Any:
-    """A ``llama_cpp.Llama`` for ``path``, loaded once per process."""
+def load_gguf(path: str, *, n_ctx: int, threads: int) -> LoadedModel:
+    """The ``llama_cpp.Llama`` of ``path`` with its shared parts, loaded once per process."""
     llama_cpp = require_llama_cpp()
     key = (str(path), n_ctx, threads)
     with _LOAD_LOCK:
@@ -94,7 +111,7 @@ def load_gguf(path: str, *, n_ctx: int, threads: int) -> Any:
             if not Path(path).is_file():
                 raise BackendUnavailableError(f"GGUF file not found: {path}")
             try:
-                _MODELS[key] = llama_cpp.Llama(
+                llm = llama_cpp.Llama(
                     model_path=str(path),
                     n_ctx=n_ctx,
                     n_threads=threads,
@@ -107,7 +124,7 @@ def load_gguf(path: str, *, n_ctx: int, threads: int) -> Any:
                 )
             except (ValueError, RuntimeError) as e:
                 raise BackendUnavailableError(f"llama.cpp could not load {path}: {e}") from None
-            _MODEL_LOCKS[id(_MODELS[key])] = threading.Lock()
+            _MODELS[key] = LoadedModel(llm=llm, vocab=GGUFVocab(llm), formatter=_chat_formatter(llm))
         return _MODELS[key]
 
 
@@ -181,6 +198,7 @@ class PrefixStateCache:
 
     def __init__(self, capacity_bytes: int):
         self.capacity_bytes = capacity_bytes
+        self.nbytes = 0
         self._states: OrderedDict[tuple[int, ...], Any] = OrderedDict()
 
     def __len__(self) -> int:
@@ -199,14 +217,14 @@ class PrefixStateCache:
 
     def put(self, tokens: Sequence[int], state: Any) -> None:
         key = tuple(tokens)
+        old = self._states.pop(key, None)
+        if old is not None:
+            self.nbytes -= _state_bytes(old)
         self._states[key] = state
-        self._states.move_to_end(key)
+        self.nbytes += _state_bytes(state)
         while len(self._states) > 1 and self.nbytes > self.capacity_bytes:
-            self._states.popitem(last=False)
-
-    @property
-    def nbytes(self) -> int:
-        return sum(_state_bytes(s) for s in self._states.values())
+            _, evicted = self._states.popitem(last=False)
+            self.nbytes -= _state_bytes(evicted)
 
 
 def _state_bytes(state: Any) -> int:
@@ -258,19 +276,20 @@ class LlamaCppClient(BaseClient):
         self.threads = threads
         self.prefix_cache = prefix_cache
         self.states = PrefixStateCache(state_cache_mb << 20) if prefix_cache and state_cache_mb > 0 else None
-        self._formatter: Any = None
-        self._vocab: GGUFVocab | None = None
+        self._file: str | None = None
 
     def model_file(self) -> str:
         """The GGUF file to load (a subclass may derive it from ``path`` on first use)."""
         return self.path
 
+    def loaded(self) -> LoadedModel:
+        """The loaded model (the file is resolved once per client, the model once per process)."""
+        if self._file is None:
+            self._file = self.model_file()
+        return load_gguf(self._file, n_ctx=self.n_ctx, threads=self.threads or default_threads())
+
     def load(self) -> Any:
-        llm = load_gguf(self.model_file(), n_ctx=self.n_ctx, threads=self.threads or default_threads())
-        if self._vocab is None:
-            self._formatter = _chat_formatter(llm)
-            self._vocab = GGUFVocab(llm)
-        return llm
+        return self.loaded().llm
 
     def count_tokens(self, text: str) -> int:
         """Tokens of ``text`` under this model's tokenizer (for prompt-size reports)."""
@@ -278,12 +297,12 @@ class LlamaCppClient(BaseClient):
 
     def prompt_tokens(self, messages: Sequence[ChatMessage]) -> list[int]:
         """The prompt token ids of a conversation, through the model's chat template."""
-        llm = self.load()
-        if self._formatter is None:  # no template in the GGUF: a plain transcript
-            body = "".join(f"{m.role.capitalize()}: {m.content}\n" for m in messages) + "Assistant:"
-            return llm.tokenize(body.encode("utf-8"), add_bos=True, special=True)
-        r = self._formatter(messages=[{"role": m.role, "content": m.content} for m in messages])
-        return llm.tokenize(r.prompt.encode("utf-8"), add_bos=not r.added_special, special=True)
+        m = self.loaded()
+        if m.formatter is None:  # no template in the GGUF: a plain transcript
+            body = "".join(f"{x.role.capitalize()}: {x.content}\n" for x in messages) + "Assistant:"
+            return m.llm.tokenize(body.encode("utf-8"), add_bos=True, special=True)
+        r = m.formatter(messages=[{"role": x.role, "content": x.content} for x in messages])
+        return m.llm.tokenize(r.prompt.encode("utf-8"), add_bos=not r.added_special, special=True)
 
     def _generate(
         self,
@@ -294,10 +313,11 @@ class LlamaCppClient(BaseClient):
         if any(m.images for m in messages):
             raise LLMConfigError(f"{self.model!r} is a text model; images need a vision backend")
         llama_cpp = require_llama_cpp()
-        llm = self.load()
+        loaded = self.loaded()
+        llm = loaded.llm
         t0 = time.perf_counter()
         # Clients of one loaded model (the same file and settings) share its context: one at a time.
-        with _MODEL_LOCKS[id(llm)]:
+        with loaded.lock:
             tokens = self.prompt_tokens(messages)
             if len(tokens) + settings.max_new_tokens > self.n_ctx:
                 raise LLMError(
@@ -312,7 +332,7 @@ class LlamaCppClient(BaseClient):
                     [
                         NumpyGrammarProcessor(
                             constraint,
-                            self._vocab,
+                            loaded.vocab,
                             [llm.token_eos()],
                             prompt_len=len(tokens),
                             max_new_tokens=settings.max_new_tokens,

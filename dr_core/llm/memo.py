@@ -12,25 +12,27 @@ from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
-from dr_core.llm.base import ChatMessage, Completion, GenerationSettings, check_messages, request_key
+from dr_core.llm.base import (
+    ChatMessage,
+    ClientWrapper,
+    Completion,
+    GenerationSettings,
+    check_messages,
+    request_key,
+)
 from dr_core.llm.constraints import OutputConstraint
 from dr_core.llm.exceptions import ConstraintFailedError
 
 
-class MemoClient:
+class MemoClient(ClientWrapper):
     """Wraps an LLM client; greedy requests seen before are answered with the earlier reply
     (``replayed=True``, no latency), failures included. At most ``capacity`` replies are kept."""
 
     def __init__(self, inner: Any, capacity: int = 4096):
-        self.inner = inner
-        self.name = inner.name
-        self.model = inner.model
+        super().__init__(inner)
         self.capacity = capacity
         self.hits = 0
         self._memo: OrderedDict[str, Completion | ConstraintFailedError] = OrderedDict()
-
-    def __getattr__(self, item: str) -> Any:
-        return getattr(self.inner, item)  # e.g. count_tokens of a local backend
 
     def complete(
         self,

@@ -21,6 +21,7 @@ from typing import Any
 
 from dr_core.llm.base import (
     ChatMessage,
+    ClientWrapper,
     Completion,
     GenerationSettings,
     LLMClient,
@@ -76,20 +77,15 @@ class ReplyStore:
                 f.write(json.dumps(rec, ensure_ascii=False, sort_keys=True) + "\n")
 
 
-class RecordingClient:
+class RecordingClient(ClientWrapper):
     """Wraps any :class:`LLMClient`; records or replays its replies (same interface)."""
 
     def __init__(self, inner: LLMClient, store: ReplyStore | str | Path, *, mode: str = "auto"):
         if mode not in RECORD_MODES:
             raise LLMConfigError(f"record mode must be one of {', '.join(RECORD_MODES)}, got {mode!r}")
-        self.inner = inner
+        super().__init__(inner)
         self.store = store if isinstance(store, ReplyStore) else ReplyStore(store)
         self.mode = mode
-        self.name = inner.name
-        self.model = inner.model
-
-    def __getattr__(self, item: str) -> Any:
-        return getattr(self.inner, item)  # e.g. count_tokens of a local backend
 
     def key(
         self,
