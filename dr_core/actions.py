@@ -17,7 +17,7 @@ Two deliberate details, both so that ``encode(decode(a)) == a``:
 - +180 degrees is the same angle as -180 degrees, so roll and yaw are wrapped into
   [-180, 180) before binning (otherwise +180 would clip into the last bin, a 5 degree error).
 - Decoding returns a bin's lower edge, and float error in the Euler round trip can land a hair
-  below it; an angle within ``_EDGE_EPS`` bins of an edge is counted in the bin above.
+  below it; an angle within ``EDGE_EPS`` bins of an edge is counted in the bin above.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from dr_core.data.records import Action, DiscreteAction, QuatWXYZ, Vec3, normali
 from dr_core.exceptions import ActionError, ConfigError
 
 EULER_SEQ = "xyz"  # scipy convention: extrinsic rotations about x, then y, then z
-_EDGE_EPS = 1e-6  # in bins; far above float error (~1e-13 deg), far below a bin (5 deg)
+EDGE_EPS = 1e-6  # in bins; far above float error (~1e-13 deg), far below a bin (5 deg)
 
 # Workspace of the RLBench scenes used by RoboPrompt and X-ICM (metres).
 RLBENCH_BOUNDS_MIN: Vec3 = (-0.3, -0.5, 0.6)
@@ -140,7 +140,7 @@ class ActionCodec:
         return self._angles_to_bins(euler)
 
     def _angles_to_bins(self, euler_deg: np.ndarray) -> np.ndarray:
-        u = (np.asarray(euler_deg, dtype=float) + 180.0) / self.rot_step_deg + _EDGE_EPS
+        u = (np.asarray(euler_deg, dtype=float) + 180.0) / self.rot_step_deg + EDGE_EPS
         k = np.floor(u).astype(np.int64)
         # Roll and yaw are periodic: 180 deg is -180 deg. Pitch lies in [-90, 90] and is clipped.
         k[:, [0, 2]] %= self.rot_bins

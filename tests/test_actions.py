@@ -6,11 +6,11 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from dr_core.actions import ActionCodec, quat_wxyz_to_xyzw, quat_xyzw_to_wxyz
+from dr_core.actions import EDGE_EPS, ActionCodec, quat_wxyz_to_xyzw, quat_xyzw_to_wxyz
 from dr_core.exceptions import ActionError, ConfigError
 
 CODEC = ActionCodec()  # RLBench bounds, V = 100, Delta = 5
@@ -110,15 +110,18 @@ def _circular_diff(a, b):
 
 @settings(max_examples=300, deadline=None)
 @given(positions, quats)
+@example(p=(0.0, 0.0, 1.0), q=(0.0, 1.0, 0.25, 1.192092896e-07))  # roll 3e-6 deg below an edge
 def test_rotation_error_within_delta_per_euler_angle(p, q):
     a = CODEC.encode(p, q, True)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # gimbal lock: scipy still returns a valid decomposition
         theta = Rotation.from_quat(quat_wxyz_to_xyzw(q)).as_euler("xyz", degrees=True)
     decoded = CODEC.bin_angles(np.array(a[3:6]))
-    # Floor binning: the decoded angle is at most Delta below the true one (circularly).
+    # Floor binning: the decoded angle is at most Delta below the true one (circularly); an
+    # angle within the codec's edge epsilon (in bins) below an edge counts in the bin above.
+    edge = EDGE_EPS * CODEC.rot_step_deg + 1e-9
     d = _circular_diff(theta, decoded)
-    assert np.all(d >= -1e-6) and np.all(d <= CODEC.rot_step_deg + 1e-6)
+    assert np.all(d >= -edge) and np.all(d <= CODEC.rot_step_deg + 1e-6)
 
 
 # Canonical actions: every bin the decoder can produce whose Euler angles scipy gives back as
