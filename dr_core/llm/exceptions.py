@@ -35,6 +35,9 @@ class LLMServerError(LLMError):
         self.status = status
         self.body = body
 
+    def __reduce__(self) -> Any:  # keyword-only fields: pickle (the LLM worker's pipe) needs help
+        return (_rebuild, (type(self), str(self), {"status": self.status, "body": self.body}))
+
 
 class ConstraintViolation(LLMError, ValueError):
     """A reply does not follow the output grammar (raised by ``OutputConstraint.validate``)."""
@@ -52,6 +55,28 @@ class ConstraintFailedError(LLMError):
         self.attempts = attempts
         self.completions = completions
 
+    def __reduce__(self) -> Any:
+        return (_rebuild, (type(self), str(self), {"attempts": self.attempts, "completions": self.completions}))
+
 
 class ReplayMissError(LLMError):
     """Replay mode found no recorded reply for a request."""
+
+
+class LLMWorkerCrashedError(LLMError):
+    """The child process running a native model died (``exitcode`` < 0: killed by a signal)."""
+
+    def __init__(self, message: str, *, exitcode: int | None = None):
+        super().__init__(message)
+        self.exitcode = exitcode
+
+    def __reduce__(self) -> Any:
+        return (_rebuild, (type(self), str(self), {"exitcode": self.exitcode}))
+
+
+def _rebuild(cls: type, message: str, fields: dict[str, Any]) -> Exception:
+    return cls(message, **fields)
+
+
+class LLMCancelledError(LLMError):
+    """A request was cancelled (the dashboard's stop button) before the model answered."""

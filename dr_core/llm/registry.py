@@ -10,6 +10,7 @@ from typing import Any
 from dr_core.llm.base import LLMClient
 from dr_core.llm.exceptions import LLMConfigError
 
+ISOLATIONS = ("none", "process", "auto")
 BACKENDS = ("embedded", "llama-cpp", "transformers", "transformers-vlm", "openai")
 ALIASES = {
     "default": "embedded",
@@ -53,9 +54,29 @@ class LLMSpec:
     max_attempts: int = 3
     record_path: str | None = None
     record_mode: str = "auto"
+    isolation: str = "none"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "backend", canonical_backend(self.backend))
+        if self.isolation not in ISOLATIONS:
+            raise LLMConfigError(f"unknown isolation {self.isolation!r}; valid: {', '.join(ISOLATIONS)}")
+        if self.backend == "embedded":
+            from dr_core.llm.embedded import RUNTIMES
+
+            runtime = str(self.runtime).strip().lower().replace("_", "-")
+            if runtime not in RUNTIMES:
+                raise LLMConfigError(f"unknown embedded runtime {self.runtime!r}; valid: {', '.join(RUNTIMES)}")
+            object.__setattr__(self, "runtime", runtime)
+
+    def native(self) -> bool:
+        """Whether this backend runs native code in-process (llama.cpp), which can crash it."""
+        if self.backend == "llama-cpp":
+            return True
+        if self.backend == "embedded":
+            from dr_core.llm.embedded import resolve_runtime
+
+            return resolve_runtime(self.runtime) == "llama-cpp"
+        return False
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> LLMSpec:
@@ -140,6 +161,20 @@ def _openai(s: LLMSpec) -> LLMClient:
     )
 
 
+def _worker(s: LLMSpec) -> LLMClient:
+    """The client in a child process; the embedded model falls back to its transformers runtime."""
+    from dr_core.llm.worker import WorkerLLM
+
+    inner = dataclasses.replace(s, record_path=None, isolation="none")
+    fallback = None
+    if s.backend == "embedded" and s.native():
+        import importlib.util
+
+        if importlib.util.find_spec("transformers") is not None:
+            fallback = dataclasses.replace(inner, runtime="transformers")
+    return WorkerLLM(inner, fallback=fallback)  # type: ignore[return-value]
+
+
 _FACTORIES: dict[str, Callable[[LLMSpec], LLMClient]] = {
     "embedded": _embedded,
     "llama-cpp": _llama_cpp,
@@ -167,7 +202,10 @@ def make_llm(spec: str | Mapping[str, Any] | LLMSpec = "embedded", **overrides: 
         raise LLMConfigError(f"make_llm takes a name, a mapping or an LLMSpec, got {type(spec).__name__}")
     if overrides:
         s = LLMSpec.from_dict({**s.to_dict(), **overrides})
-    client = _FACTORIES[s.backend](s)
+    if s.isolation == "process" or (s.isolation == "auto" and s.native()):
+        client = _worker(s)
+    else:
+        client = _FACTORIES[s.backend](s)
     if s.record_path:
         from dr_core.llm.recording import RecordingClient
 
