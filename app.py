@@ -22,16 +22,38 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--viser-port", type=int, default=8081, help="port of the live 3D view (0: off)")
     p.add_argument("--viser-host", default=None, help="address the 3D view binds (default: --host)")
     p.add_argument("--public-url", default="", help="URL the browser uses for the 3D view (ssh tunnels)")
+    p.add_argument(
+        "--data-root",
+        action="append",
+        default=[],
+        type=Path,
+        help="a folder imports may read and write without a login (repeatable; the library folder "
+        "always counts)",
+    )
+    p.add_argument(
+        "--robot-ip",
+        action="append",
+        default=[],
+        help="an xArm address the dashboard may connect to without a login (repeatable)",
+    )
     p.add_argument("--auth", default=os.environ.get("DR_AUTH", ""), help="user:password for the login page")
     p.add_argument("--llm", default="embedded", help="embedded, openai or transformers")
+    p.add_argument(
+        "--llm-runtime",
+        default="auto",
+        choices=["auto", "llama-cpp", "transformers"],
+        help="the embedded model's runtime (auto: llama.cpp when installed, else transformers); "
+        "llama.cpp runs in a worker process, so a native crash cannot stop the dashboard",
+    )
     p.add_argument("--llm-model", default=None)
     p.add_argument("--llm-base-url", default=None)
     p.add_argument("--encoder", default="efficientnet-lite0")
     p.add_argument(
         "--planner",
-        default="expert",
+        default="llm",
         choices=["llm", "expert"],
-        help="expert (default for offline demos) or llm: the planning agent on the LLM",
+        help="llm (default): the planning agent on the LLM; expert: the oracle plan (the "
+        "expert's own labels for each episode, marked 'oracle plan' everywhere)",
     )
     return p.parse_args(argv)
 
@@ -55,11 +77,19 @@ def check_auth(host: str, auth: str) -> tuple[str, str] | None:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     creds = check_auth(args.host, args.auth)
+    if args.viser_host and args.viser_host not in ("127.0.0.1", "localhost", "::1") and creds is None:
+        raise SystemExit(
+            f"--viser-host {args.viser_host} exposes the 3D view to the network: pass --auth "
+            "user:password (or set DR_AUTH), as for --host, or bind 127.0.0.1 and use ssh port forwarding"
+        )
     from dr_core.data.paths import default_library_path
     from dr_core.exceptions import DRError
     from dr_core.workspace import BackendConfig, Workspace
 
-    llm = {"backend": args.llm}
+    # isolation auto: native runtimes answer from a worker process that may crash on its own.
+    llm = {"backend": args.llm, "isolation": "auto"}
+    if args.llm in ("embedded", "default", "smollm2"):
+        llm["runtime"] = args.llm_runtime
     if args.llm_model:
         llm["model"] = args.llm_model
     if args.llm_base_url:
@@ -88,7 +118,21 @@ def main(argv: list[str] | None = None) -> int:
             args.public_url
             or f"http://{'127.0.0.1' if vhost in ('0.0.0.0', '::') else vhost}:{server.get_port()}"
         )
-    ctx = UIContext(ws=ws, runner=RolloutRunner(ws, server), viser_url=url, auth_enabled=creds is not None)
+    from ui.access import AccessPolicy
+
+    try:
+        access = AccessPolicy.make(
+            login=creds is not None,
+            data_roots=[ws.root, *args.data_root],
+            robot_ips=args.robot_ip,
+            llm_urls=[args.llm_base_url or ""],
+        )
+    except DRError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    ctx = UIContext(
+        ws=ws, runner=RolloutRunner(ws, server), viser_url=url, auth_enabled=creds is not None, access=access
+    )
     app = build_app(ctx)
     print(
         f"D&R dashboard on http://{args.host}:{args.port} · library {ws.root} · 3D view {url or 'off'}"

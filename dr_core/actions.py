@@ -10,6 +10,9 @@
   fixed world axes; pitch lies in [-90, 90]). Each angle is binned with Delta degrees,
   ``k = floor((theta + 180) / Delta)``, clipped to [0, 360/Delta - 1]; decoding returns
   ``theta = Delta * k - 180`` and the normalised quaternion of those angles.
+  ``rotation_rounding="round"`` bins as X-ICM's code does instead, ``k = round((theta + 180) /
+  Delta)`` (numpy's ``np.around``) with 360/Delta wrapping to 0: decoding then returns the angle
+  the bin is centred on, halving the mean error; the paper's appendix floors (the default).
 - Gripper: 1 = open, 0 = closed.
 
 Two deliberate details, both so that ``encode(decode(a)) == a``:
@@ -38,6 +41,13 @@ EDGE_EPS = 1e-6  # in bins; far above float error (~1e-13 deg), far below a bin 
 RLBENCH_BOUNDS_MIN: Vec3 = (-0.3, -0.5, 0.6)
 RLBENCH_BOUNDS_MAX: Vec3 = (0.7, 0.5, 1.6)
 
+# floor: the paper's appendix; round: X-ICM's code (np.around, 72 -> 0 wrap).
+ROTATION_ROUNDINGS: tuple[str, ...] = ("floor", "round")
+ROTATION_ROUNDING_HELP = (
+    "rotation binning: floor (the paper's appendix, k = floor((deg + 180) / 5)) or round "
+    "(X-ICM's code: np.around, 72 wraps to 0)"
+)
+
 
 def quat_wxyz_to_xyzw(q: Sequence[float]) -> tuple[float, float, float, float]:
     return (float(q[1]), float(q[2]), float(q[3]), float(q[0]))
@@ -62,6 +72,7 @@ class ActionCodec:
         bounds_min, bounds_max: the workspace box in metres.
         voxels: V, bins per translation axis (paper: 100).
         rot_step_deg: Delta, the rotation bin width in degrees (paper: 5); must divide 360.
+        rotation_rounding: ``floor`` (the paper's appendix) or ``round`` (X-ICM's code).
     """
 
     def __init__(
@@ -70,7 +81,13 @@ class ActionCodec:
         bounds_max: Sequence[float] = RLBENCH_BOUNDS_MAX,
         voxels: int = 100,
         rot_step_deg: float = 5,
+        rotation_rounding: str = "floor",
     ):
+        if rotation_rounding not in ROTATION_ROUNDINGS:
+            raise ConfigError(
+                f"rotation_rounding must be one of {', '.join(ROTATION_ROUNDINGS)}, got {rotation_rounding!r}"
+            )
+        self.rotation_rounding = rotation_rounding
         self.bounds_min = np.asarray(bounds_min, dtype=float)
         self.bounds_max = np.asarray(bounds_max, dtype=float)
         if self.bounds_min.shape != (3,) or self.bounds_max.shape != (3,):
@@ -93,7 +110,16 @@ class ActionCodec:
     def __repr__(self) -> str:
         return (
             f"ActionCodec(bounds_min={self.bounds_min.tolist()}, bounds_max={self.bounds_max.tolist()}, "
-            f"voxels={self.voxels}, rot_step_deg={self.rot_step_deg:g})"
+            f"voxels={self.voxels}, rot_step_deg={self.rot_step_deg:g}, "
+            f"rotation_rounding={self.rotation_rounding!r})"
+        )
+
+    def with_rounding(self, rotation_rounding: str) -> ActionCodec:
+        """The same grid with another rotation binning (``floor`` or ``round``)."""
+        if rotation_rounding == self.rotation_rounding:
+            return self
+        return ActionCodec(
+            self.bounds_min, self.bounds_max, self.voxels, self.rot_step_deg, rotation_rounding
         )
 
     # -- ranges -----------------------------------------------------------------------------
@@ -140,8 +166,11 @@ class ActionCodec:
         return self._angles_to_bins(euler)
 
     def _angles_to_bins(self, euler_deg: np.ndarray) -> np.ndarray:
-        u = (np.asarray(euler_deg, dtype=float) + 180.0) / self.rot_step_deg + EDGE_EPS
-        k = np.floor(u).astype(np.int64)
+        u = (np.asarray(euler_deg, dtype=float) + 180.0) / self.rot_step_deg
+        if self.rotation_rounding == "round":
+            k = np.around(u).astype(np.int64)  # X-ICM; a decoded angle sits on its bin's value
+        else:
+            k = np.floor(u + EDGE_EPS).astype(np.int64)
         # Roll and yaw are periodic: 180 deg is -180 deg. Pitch lies in [-90, 90] and is clipped.
         k[:, [0, 2]] %= self.rot_bins
         return np.clip(k, 0, self.rot_bins - 1)
@@ -214,6 +243,11 @@ class ActionCodec:
         xyzw = Rotation.from_euler(EULER_SEQ, euler, degrees=True).as_quat()
         quat = normalize_quat_wxyz(quat_xyzw_to_wxyz(xyzw))
         return tuple(float(x) for x in pos), quat, bool(a[6])  # type: ignore[return-value]
+
+    def reencode(self, action: Action) -> DiscreteAction:
+        """The 7 ints of a stored action's continuous pose under this codec (a library encoded
+        with one rotation rounding serves a codec with the other)."""
+        return self.encode(action.position, action.quat_wxyz, action.gripper_open)
 
     def decode_action(self, action: Sequence[int]) -> Action:
         position, quat, grip = self.decode(action)

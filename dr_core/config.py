@@ -25,9 +25,51 @@ from typing import Any
 
 import tomli_w
 
-from dr_core.actions import RLBENCH_BOUNDS_MAX, RLBENCH_BOUNDS_MIN, ActionCodec
+from dr_core.actions import (
+    RLBENCH_BOUNDS_MAX,
+    RLBENCH_BOUNDS_MIN,
+    ROTATION_ROUNDING_HELP,
+    ROTATION_ROUNDINGS,
+    ActionCodec,
+)
 from dr_core.exceptions import ConfigError
 from dr_core.tomlio import read_toml
+
+MAX_VOXELS = 10_000  # bins per axis; the paper uses 100
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def check_codec_values(*, voxels: Any, rot_step_deg: Any, bounds_min: Any, bounds_max: Any) -> None:
+    """Check the action format's values before any arithmetic on them (a config file, CLI
+    flags or stored library metadata may hold anything); raises :class:`ConfigError`."""
+    if isinstance(voxels, float) and math.isfinite(voxels) and voxels.is_integer():
+        voxels = int(voxels)
+    if not (isinstance(voxels, int) and not isinstance(voxels, bool) and 1 <= voxels <= MAX_VOXELS):
+        raise ConfigError(
+            f"voxels must be an integer in 1..{MAX_VOXELS} (the paper uses 100), got {voxels!r:.60}"
+        )
+    if not (_is_number(rot_step_deg) and math.isfinite(rot_step_deg) and 0.01 <= rot_step_deg <= 360):
+        raise ConfigError(
+            f"rot_step_deg must be a number of degrees in [0.01, 360] dividing 360 (the paper "
+            f"uses 5), got {rot_step_deg!r:.60}"
+        )
+    for name, b in (("bounds_min", bounds_min), ("bounds_max", bounds_max)):
+        if not (
+            isinstance(b, list | tuple)
+            and len(b) == 3
+            and all(_is_number(v) and math.isfinite(v) and abs(v) <= 1e6 for v in b)
+        ):
+            raise ConfigError(
+                f"{name} must be 3 finite numbers in metres (x, y, z), e.g. [-0.3, -0.5, 0.6], got {b!r:.80}"
+            )
+    if not all(hi > lo for lo, hi in zip(bounds_min, bounds_max, strict=True)):
+        raise ConfigError(
+            "bounds_max must exceed bounds_min on every axis, got "
+            f"min={list(bounds_min)} max={list(bounds_max)}"
+        )
 
 
 def _check_unit(name: str, value: float) -> None:
@@ -68,14 +110,24 @@ class CodecConfig:
     rot_step_deg: float = 5.0
     bounds_min: tuple[float, float, float] = RLBENCH_BOUNDS_MIN
     bounds_max: tuple[float, float, float] = RLBENCH_BOUNDS_MAX
+    rotation_rounding: str = "floor"  # floor: the paper's appendix; round: X-ICM's code
 
     def __post_init__(self) -> None:
+        check_codec_values(
+            voxels=self.voxels,
+            rot_step_deg=self.rot_step_deg,
+            bounds_min=self.bounds_min,
+            bounds_max=self.bounds_max,
+        )
+        object.__setattr__(self, "voxels", int(self.voxels))
         object.__setattr__(self, "bounds_min", tuple(float(v) for v in self.bounds_min))
         object.__setattr__(self, "bounds_max", tuple(float(v) for v in self.bounds_max))
         self.make_codec()  # validates everything the codec checks
 
     def make_codec(self) -> ActionCodec:
-        return ActionCodec(self.bounds_min, self.bounds_max, self.voxels, self.rot_step_deg)
+        return ActionCodec(
+            self.bounds_min, self.bounds_max, self.voxels, self.rot_step_deg, self.rotation_rounding
+        )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -98,6 +150,10 @@ class DRConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> DRConfig:
         sections = {f.name: f for f in fields(cls)}
+        if not isinstance(data, Mapping) or not all(isinstance(k, str) for k in data):
+            raise ConfigError(
+                f"a config must be a table of sections ({', '.join(sections)}), got {type(data).__name__}"
+            )
         unknown = set(data) - set(sections)
         if unknown:
             raise ConfigError(
@@ -109,6 +165,8 @@ class DRConfig:
             if not isinstance(value, Mapping):
                 raise ConfigError(f"config section [{name}] must be a table, got {value!r}")
             valid = {f.name for f in fields(section_type)}
+            if not all(isinstance(k, str) for k in value):
+                raise ConfigError(f"keys of [{name}] must be names; valid keys: {', '.join(sorted(valid))}")
             bad = set(value) - valid
             if bad:
                 raise ConfigError(
@@ -122,7 +180,15 @@ class DRConfig:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> DRConfig:
-        return cls.from_dict(read_toml(path, "config", ConfigError))
+        path = Path(path)
+        if path.is_dir():
+            raise ConfigError(
+                f"the config path {path} is a folder; give a TOML file with [retrieval] and [codec] tables"
+            )
+        try:
+            return cls.from_dict(read_toml(path, "config", ConfigError))
+        except OSError as e:
+            raise ConfigError(f"cannot read the config file {path}: {e.strerror or e}") from None
 
     def to_toml(self) -> str:
         return tomli_w.dumps(self.to_dict())
@@ -146,6 +212,14 @@ class DRConfig:
                         default=None,
                         action=argparse.BooleanOptionalAction,
                         help=f"(default {default})",
+                    )
+                elif f.name == "rotation_rounding":
+                    g.add_argument(
+                        flag,
+                        dest=dest,
+                        default=None,
+                        choices=ROTATION_ROUNDINGS,
+                        help=f"{ROTATION_ROUNDING_HELP} (default {default})",
                     )
                 elif isinstance(default, tuple):
                     g.add_argument(

@@ -62,7 +62,9 @@ class Workspace:
         self.root = Path(self.store.root)
         self.config = config or DRConfig()
         self.backends = backends or BackendConfig()
-        self.codec = self.store.metadata.codec()  # the library's own grid: its actions were encoded with it
+        # The library's own grid (its actions were encoded with it), binned with the configured
+        # rotation rounding: predictors re-encode stored poses, so either rounding serves.
+        self.codec = self.store.metadata.codec().with_rounding(self.config.codec.rotation_rounding)
         # Shared by every view of this workspace (see derive): the loaded models and caches.
         self._lock = threading.RLock()
         self._shared: dict[str, Any] = {
@@ -81,6 +83,7 @@ class Workspace:
         view.__dict__.update(self.__dict__)
         view.config = config or self.config
         view.backends = backends or self.backends
+        view.codec = self.codec.with_rounding(view.config.codec.rotation_rounding)
         return view
 
     @property
@@ -105,8 +108,20 @@ class Workspace:
             self._shared["demos"] = None
             self._shared["generation"] += 1
 
-    def movable_objects(self, task: str) -> tuple[str, ...]:
-        return self.store.metadata.movable_objects(task)
+    def movable_objects(self, task: str | None) -> tuple[str, ...]:
+        """The graspable objects of ``task`` from the env's task registry (any task, seen or
+        unseen), or none where the registry does not know it (an RLBench task: the planner then
+        works from the observation's objects alone). Never the library's metadata, which knows
+        only the seen tasks."""
+        if not task:
+            return ()
+        from dr_core.envs import task_info
+        from dr_core.envs.exceptions import UnknownTaskError
+
+        try:
+            return tuple(task_info(task).movable_objects)
+        except UnknownTaskError:
+            return ()
 
     # -- perception --------------------------------------------------------------------------
     def encoder(self) -> Any:
@@ -160,11 +175,12 @@ class Workspace:
     def skill_library(self) -> SkillLibrary:
         """The library as predictors use it, one per label generation and encoder, so its
         token index and IDF weights are built once and not on every predictor."""
-        key = (self.generation, self.backends.encoder)
+        key = (self.generation, self.backends.encoder, self.codec.rotation_rounding)
         with self._lock:
             libs = self._shared.setdefault("libraries", {})
             if key not in libs:
-                libs.clear()  # an older generation's tokens are stale
+                for k in [k for k in libs if k[0] != self.generation]:
+                    del libs[k]  # an older generation's tokens are stale
                 libs[key] = SkillLibrary(
                     demos=self.demos(), codec=self.codec, features=self.features(), encoder=self.encoder()
                 )
@@ -202,6 +218,10 @@ class Workspace:
 
                 env = make_env(task, render=False)
                 try:
+                    if variation is None:
+                        # The episode's own variation: the one reset(seed) draws, not variation 0.
+                        env.reset(seed=seed or 0)
+                        variation = int(env.get_state()["variation"])
                     demo = env.get_demos(1, seed=seed or 0, variation=variation)[0]
                 finally:
                     env.close()
@@ -217,18 +237,39 @@ class Workspace:
         seed: int | None = None,
         variation: int | None = None,
     ) -> Planner:
-        """A given plan (the user's edit), the expert's plan, or the planning agent on the LLM."""
+        """A given plan (the user's edit), the oracle plan (the scripted expert's labels for
+        this episode, variation included), or the planning agent on the LLM.
+
+        The planning agent plans any task of any env: its objects come from each query's
+        observation, its movable objects from the env's task registry, and its prompt's
+        examples from the nearest seen demos of this library."""
         if plan is not None:
             return FixedPlanner(plan, source="given")
         if self.backends.planner == "expert":
             if task is None:
-                raise PredictorError("the expert planner needs the task (and seed) of the episode")
+                raise PredictorError("the oracle (expert) plan needs the task (and seed) of the episode")
             return FixedPlanner(self.expert_plan(task, seed, variation), source="expert")
         from dr_core.planning import PlanningAgent
 
         return PlanningAgent(
-            self.llm(), codec=self.codec, movable_objects=self.movable_objects(task) if task else ()
+            self.llm(),
+            codec=self.codec,
+            movable_objects=self.movable_objects(task),
+            examples=self.plan_examples(),
         )
+
+    def plan_examples(self) -> Any:
+        """The library's demos as planning examples (instruction, scene, cleaned labels), one
+        index per label generation."""
+        key = self.generation
+        with self._lock:
+            cache = self._shared.setdefault("plan_examples", {})
+            if key not in cache:
+                from dr_core.planning import PlanExampleIndex
+
+                cache.clear()
+                cache[key] = PlanExampleIndex.from_demos(self.demos(), self.codec)
+            return cache[key]
 
     def predictor(
         self,

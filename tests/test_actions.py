@@ -172,3 +172,56 @@ def test_geodesic_rotation_error_bounded_by_three_bins(q):
     _, qd, _ = CODEC.decode(CODEC.encode((0.2, 0, 1), q, True))
     r = Rotation.from_quat(quat_wxyz_to_xyzw(q)).inv() * Rotation.from_quat(quat_wxyz_to_xyzw(qd))
     assert np.degrees(r.magnitude()) <= 3 * CODEC.rot_step_deg + 1e-6
+
+
+# -- rotation rounding: floor (the paper's appendix) vs round (X-ICM's code) ------------------
+def _xicm_bins(quat_wxyz):
+    """X-ICM's quaternion_to_discrete_euler: w >= 0, scipy 'xyz', np.around((deg + 180) / 5), 72 -> 0."""
+    q = np.asarray(quat_wxyz, dtype=float)
+    q = q / np.linalg.norm(q)
+    if q[0] < 0:
+        q = -q
+    euler = Rotation.from_quat(quat_wxyz_to_xyzw(q)).as_euler("xyz", degrees=True) + 180
+    disc = np.around(euler / 5).astype(int)
+    disc[disc == 72] = 0
+    return [int(v) for v in disc]
+
+
+def test_round_matches_x_icms_binning_and_wraps_72_to_0():
+    codec = ActionCodec(rotation_rounding="round")
+    rng = np.random.default_rng(3)
+    for q in Rotation.random(50, random_state=4).as_quat():
+        wxyz = quat_xyzw_to_wxyz(q)
+        assert list(codec.encode((0.2, 0.0, 1.0), wxyz, True)[3:6]) == _xicm_bins(wxyz)
+    # 178 degrees of yaw: floor keeps bin 71, X-ICM rounds to 72, which wraps to 0
+    q = quat_xyzw_to_wxyz(Rotation.from_euler("xyz", [0, 0, 178], degrees=True).as_quat())
+    assert ActionCodec().encode((0.2, 0.0, 1.0), q, True)[5] == 71
+    assert codec.encode((0.2, 0.0, 1.0), q, True)[5] == 0
+    assert rng is not None
+
+
+def test_round_halves_the_mean_rotation_error():
+    def mean_err(codec):
+        errs = []
+        for q in Rotation.random(200, random_state=7):
+            a = codec.encode((0.2, 0.0, 1.0), quat_xyzw_to_wxyz(q.as_quat()), True)
+            back = Rotation.from_quat(quat_wxyz_to_xyzw(codec.decode(a)[1]))
+            errs.append(np.degrees((back.inv() * q).magnitude()))
+        return float(np.mean(errs))
+
+    floor, rnd = mean_err(ActionCodec()), mean_err(ActionCodec(rotation_rounding="round"))
+    assert rnd < 0.7 * floor
+
+
+@given(st.lists(st.integers(0, 71), min_size=3, max_size=3))
+@settings(max_examples=60, deadline=None)
+def test_round_encode_decode_round_trip(rot):
+    codec = ActionCodec(rotation_rounding="round")
+    a = (10, 20, 30, rot[0], min(max(rot[1], 19), 53), rot[2], 1)  # off gimbal lock (pitch +-90)
+    assert codec.encode(*codec.decode(a)) == a
+
+
+def test_bad_rotation_rounding_names_the_valid_ones():
+    with pytest.raises(ConfigError, match="floor, round"):
+        ActionCodec(rotation_rounding="ceil")
+    assert ActionCodec().with_rounding("round").rotation_rounding == "round"

@@ -69,3 +69,20 @@ def test_cli_flags_override_the_file(tmp_path):
     assert cfg.retrieval.alpha == 0.2 and cfg.retrieval.k_sim == 9 and cfg.retrieval.gap_only is False
     assert cfg.codec.bounds_min == (-1.0, -1.0, 0.0)
     assert DRConfig.from_cli(parser.parse_args([])) == DRConfig()
+
+
+def test_rotation_rounding_is_a_codec_setting_with_a_cli_flag():
+    import argparse
+
+    from dr_core.config import DRConfig
+
+    p = argparse.ArgumentParser()
+    DRConfig.add_cli_arguments(p)
+    assert "X-ICM" in p.format_help() and "appendix" in p.format_help()
+    cfg = DRConfig.from_cli(p.parse_args(["--rotation-rounding", "round"]))
+    assert cfg.codec.rotation_rounding == "round"
+    assert cfg.codec.make_codec().rotation_rounding == "round"
+    with pytest.raises(SystemExit):
+        p.parse_args(["--rotation-rounding", "ceil"])
+    with pytest.raises(Exception, match="floor, round"):
+        DRConfig.from_dict({"codec": {"rotation_rounding": "ceil"}})

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import gradio as gr
 
 from ui.context import UIContext
@@ -35,10 +37,20 @@ def build_app(ctx: UIContext) -> gr.Blocks:
 
 def launch_kwargs(ctx: UIContext) -> dict:
     """What Gradio 6 takes at launch rather than in Blocks(): the page head (shortcuts), and
-    the folders it may serve files from (the library's images, exports)."""
+    which files it may serve: only the library's known images and exports (ui.files), never
+    library.db or its WAL (serving them breaks SQLite's locks in this process)."""
+    from gradio.utils import get_upload_folder
+
+    from dr_core.data.store import DB_NAME, IMAGES_DIR
+    from ui.files import ServedFiles, guard_middleware
+
+    root = Path(ctx.ws.root).resolve()
+    served = ServedFiles(lambda: ctx.ws.store, [Path(get_upload_folder()), Path(ctx.export_dir)])
     return {
         "head": library.SHORTCUTS_JS,
         "theme": gr.themes.Soft(),
         "css": CSS,
-        "allowed_paths": [str(ctx.ws.root), str(ctx.export_dir)],
+        "allowed_paths": [str(root / IMAGES_DIR), str(ctx.export_dir)],
+        "blocked_paths": [str(root / f"{DB_NAME}{s}") for s in ("", "-wal", "-shm", "-journal")],
+        "app_kwargs": {"middleware": [guard_middleware(served)]},
     }

@@ -16,4 +16,5 @@ class UIContext:
     runner: Any = None  # dr_core.workbench.rollout.RolloutRunner
     viser_url: str = ""  # what the browser loads in the 3D view's iframe
     auth_enabled: bool = False
+    access: Any = None  # ui.access.AccessPolicy; None: login per auth_enabled, the library folder only
     export_dir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix="dr-export-")))

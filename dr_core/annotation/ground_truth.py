@@ -9,15 +9,19 @@ Rules, in order, for segment o_{k-1} -> o_k:
 1. Gripper open -> closed: ``Grasp[nearest movable object]``; closed -> open:
    ``Release[nearest movable object]`` (the core's constraints then name the held one).
 2. An articulated part moved: drawer slid out / in (its distance from the cabinet) ->
-   ``Open[drawer]`` / ``Close[drawer]``; lid hinged (its angle to the box) -> ``Open`` /
-   ``Close[box_lid]``; a button went down -> ``Press[button]``; the tap rotated ->
-   ``Turn[tap]``.
+   ``Open[drawer]`` / ``Close[drawer]``; a hinged panel (``*_lid``, ``*_door``, ``*_seat``
+   that is not movable) turned against its base body -> ``Open`` / ``Close[panel]``; a button
+   went down -> ``Press[button]``; a tap or knob rotated -> ``Turn[...]``.
 3. An object moved with the closed gripper and sits between the pads (it is carried): mostly
    up -> ``Lift[obj]``; mostly down
    onto a target -> ``Insert`` (bin, drawer), ``Stack`` (block, cup) or ``Place`` (anything
    else) ``[obj, target]``; otherwise ``Move[obj, target]``, the target being the object
    nearest to where the carried one ends.
-4. An object moved without being carried: ``Push[obj, target]`` (or ``Push[obj]``).
+   An object held off-centre (a ring by one side) counts as carried when it follows the
+   gripper exactly.
+4. An object moved without being carried, the fingers closed: ``Push[obj, target]`` (or
+   ``Push[obj]``); onto a dustpan it is ``Sweep``. With open fingers a moving object is one
+   settling after its release, not a push.
 5. Nothing moved: the gripper rose away from where it was -> ``Move[nearest fixed object]``
    (a retreat); otherwise ``Reach[object nearest to where the gripper ends]``.
 
@@ -36,9 +40,14 @@ from dr_core.annotation.base import AnnotationResult, SegmentQuery, annotate_dem
 from dr_core.data.records import Demo, ObjectState
 from dr_core.skills.labels import SkillLabel
 
-_CONTAINERS = {"bin", "drawer", "box"}
+_CONTAINERS = {"bin", "drawer", "box", "sorter", "safe", "socket", "stand", "peg"}
+_HINGED = {"lid", "door", "seat"}  # panels on a hinge, judged by their angle to the base body
+_TURNED = {"tap", "knob"}
+_SWEPT_ONTO = {"dustpan"}
 _STACKABLE = {"block", "cup"}
-_FIXED_KINDS = {"plate", "bin", "target", "cabinet", "box", "drawer", "button", "tap", "lid"}
+_FIXED_KINDS = {
+    *("plate", "bin", "target", "cabinet", "box", "drawer", "button", "tap", "lid", "door", "seat", "knob")
+}
 
 
 def object_kind(name: str) -> str:
@@ -105,7 +114,7 @@ class GroundTruthAnnotator:
         return [n for n in names if object_kind(n) in {"block", "cup", "handle", "tap"}]
 
     # -- rules ------------------------------------------------------------------------------
-    def _articulated(self, s, e, names: list[str]) -> SkillLabel | None:
+    def _articulated(self, s, e, names: list[str], movable: Collection[str] = ()) -> SkillLabel | None:
         t = self.t
         if "drawer" in names and "cabinet" in names:
             d0 = np.linalg.norm(self._pos(s, "drawer")[:2] - self._pos(s, "cabinet")[:2])
@@ -116,7 +125,7 @@ class GroundTruthAnnotator:
                 return SkillLabel(verb="Close", objects=("drawer",))
         for n in names:
             kind = object_kind(n)
-            if kind == "lid":
+            if kind in _HINGED and n not in movable:  # a free lid (a saucepan's) is carried, not hinged
                 base = n.rsplit("_", 1)[0] if "_" in n else "box"
                 if base in names:
                     a0 = _angle_deg(s[n].quat_wxyz, s[base].quat_wxyz)
@@ -127,7 +136,7 @@ class GroundTruthAnnotator:
                         return SkillLabel(verb="Open", objects=(n,))
             elif kind == "button" and self._pos(s, n)[2] - self._pos(e, n)[2] > t.button:
                 return SkillLabel(verb="Press", objects=(n,))
-            elif kind == "tap" and _angle_deg(s[n].quat_wxyz, e[n].quat_wxyz) > t.turn_deg:
+            elif kind in _TURNED and _angle_deg(s[n].quat_wxyz, e[n].quat_wxyz) > t.turn_deg:
                 return SkillLabel(verb="Turn", objects=(n,))
         return None
 
@@ -146,7 +155,7 @@ class GroundTruthAnnotator:
         if not open0 and open1:
             return SkillLabel(verb="Release", objects=(self._nearest(s, g0, movable, xy=False),))
 
-        part = self._articulated(s, e, names)
+        part = self._articulated(s, e, names, set(query.movable_objects or ()))
         if part is not None:
             return part
 
@@ -160,8 +169,11 @@ class GroundTruthAnnotator:
             if not open0
             and n in movable
             and np.linalg.norm(moved[n] - dg) < t.carried
-            and self._between_fingers(s, n, g0)
-            and self._between_fingers(e, n, g1)
+            and (
+                (self._between_fingers(s, n, g0) and self._between_fingers(e, n, g1))
+                # held off-centre (a ring by one side): it follows the gripper exactly
+                or (np.linalg.norm(moved[n] - dg) < t.carried / 2 and np.linalg.norm(dg) > 2 * t.vertical)
+            )
         ]
         if carried:
             obj = max(carried, key=lambda n: np.linalg.norm(moved[n]))
@@ -179,14 +191,20 @@ class GroundTruthAnnotator:
                 verb = "Insert" if kind in _CONTAINERS else "Stack" if kind in _STACKABLE else "Place"
                 return SkillLabel(verb=verb, objects=(obj, target))
             return SkillLabel(verb="Move", objects=(obj, target))
-        pushed = [n for n in moving if object_kind(n) not in _FIXED_KINDS and object_kind(n) != "handle"]
+        if not (open0 is False and open1 is False):
+            pushed = []  # the suite pushes with closed fingers; with open ones a released object settles
+        elif query.movable_objects:
+            pushed = [n for n in moving if n in movable and object_kind(n) not in {"handle", "knob", "tap"}]
+        else:
+            pushed = [n for n in moving if object_kind(n) not in _FIXED_KINDS and object_kind(n) != "handle"]
         if pushed:
             obj = max(pushed, key=lambda n: np.linalg.norm(moved[n]))
             end = self._pos(e, obj)
             others = [n for n in names if n != obj]
             target = self._nearest(e, end, others) if others else None
             if target is not None and np.linalg.norm(self._pos(e, target)[:2] - end[:2]) < t.push_target:
-                return SkillLabel(verb="Push", objects=(obj, target))
+                verb = "Sweep" if object_kind(target) in _SWEPT_ONTO else "Push"
+                return SkillLabel(verb=verb, objects=(obj, target))
             return SkillLabel(verb="Push", objects=(obj,))
         if dg[2] > t.vertical and np.linalg.norm(dg[:2]) < t.vertical:
             fixed = [n for n in names if n not in movable] or names

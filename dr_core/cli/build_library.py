@@ -55,13 +55,21 @@ def build_library(
     annotate: bool = True,
     progress: bool = True,
     max_attempts: int = 5,
+    display_cameras: Sequence[str] = (),
+    display_size: tuple[int, int] = (256, 256),
+    image_format: str = "png",
+    command: str | None = None,
 ) -> BuildReport:
-    """Build (or resume) a library of expert demos; returns what was added and skipped."""
+    """Build (or resume) a library of expert demos; returns what was added and skipped.
+
+    ``cameras`` are stored at ``image_size`` (the first one feeds phi_vis); ``display_cameras``
+    are stored again at ``display_size`` as ``<camera>_display`` for the dashboard. ``command``
+    (the command line that built the library) is recorded in the metadata."""
     from tqdm import tqdm
 
     from dr_core.annotation.base import annotate_demo
     from dr_core.annotation.ground_truth import GroundTruthAnnotator
-    from dr_core.data.store import LibraryMetadata, LibraryStore, TaskMeta
+    from dr_core.data.store import IMAGE_FORMATS, LibraryMetadata, LibraryStore, TaskMeta
     from dr_core.envs.demos import collect_demo
     from dr_core.envs.exceptions import DemoError, ExpertError
     from dr_core.envs.mujoco import (
@@ -72,8 +80,14 @@ def build_library(
         SUITE_VOXELS,
     )
     from dr_core.envs.mujoco.env import MujocoEnv
+    from dr_core.envs.mujoco.scene import CAMERAS
     from dr_core.envs.mujoco.tasks import task_info
 
+    bad = [c for c in (*cameras, *display_cameras) if c not in CAMERAS]
+    if bad:
+        raise ConfigError(f"unknown camera(s) {bad}; valid cameras: {', '.join(CAMERAS)}")
+    if image_format not in IMAGE_FORMATS:
+        raise ConfigError(f"unknown --image-format {image_format!r}; valid: {', '.join(IMAGE_FORMATS)}")
     if episodes_per_task < 1:
         raise ConfigError(f"--episodes-per-task must be >= 1, got {episodes_per_task}")
     names = resolve_tasks(tasks) if isinstance(tasks, str) else [*tasks]
@@ -90,9 +104,26 @@ def build_library(
         cameras=tuple(cameras),
         image_size=tuple(image_size),
         builder={
-            "command": "dr build-library",
+            "command": command
+            or _command_line(
+                names,
+                tasks,
+                episodes_per_task,
+                seed,
+                cameras,
+                image_size,
+                display_cameras,
+                display_size,
+                image_format,
+                annotate,
+            ),
             "seed": seed,
+            "episodes_per_task": episodes_per_task,
             "annotator": "ground_truth" if annotate else None,
+            "phi_vis_camera": cameras[0] if cameras else None,
+            "display_cameras": list(display_cameras),
+            "display_size": list(display_size) if display_cameras else None,
+            "image_format": image_format,
         },
     )
     if (out / "library.db").exists():
@@ -144,6 +175,8 @@ def build_library(
                         variation=variation,
                         cameras=cameras,
                         demo_id=demo_id,
+                        display_cameras=display_cameras,
+                        display_size=display_size,
                     )
                     break
                 except (ExpertError, DemoError) as err:
@@ -167,7 +200,9 @@ def build_library(
                     "keyframe_frames": list(rec.keyframe_frames),
                     "descriptions": list(rec.descriptions),
                     "label_changes": [c.__dict__ for c in changes],
+                    "style": dict(rec.initial_state.get("task_vars", {}).get("style", {})),
                 },
+                image_format=image_format,
             )
             report.added.append(demo_id)
             bar.update(1)
@@ -178,6 +213,28 @@ def build_library(
         store.close()
     report.seconds = time.perf_counter() - start
     return report
+
+
+def _command_line(names, tasks, episodes, seed, cameras, size, display, display_size, fmt, annotate) -> str:
+    """The ``dr build-library`` command that rebuilds this library (recorded in its metadata)."""
+    spec = tasks if isinstance(tasks, str) else ",".join(names)
+    parts = [
+        "dr build-library",
+        f"--tasks {spec}",
+        f"--episodes-per-task {episodes}",
+        f"--seed {seed}",
+        f"--cameras {','.join(cameras)}",
+        f"--image-size {size[0]}x{size[1]}",
+    ]
+    if display:
+        parts += [
+            f"--display-cameras {','.join(display)}",
+            f"--display-size {display_size[0]}x{display_size[1]}",
+        ]
+    parts.append(f"--image-format {fmt}")
+    if not annotate:
+        parts.append("--no-annotate")
+    return " ".join(parts) + " --out <library>"
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -205,11 +262,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, type=Path, help="library directory (created if missing)")
     p.add_argument("--seed", type=int, default=0, help="first episode seed (default 0)")
     p.add_argument(
-        "--cameras", default="front", help="comma-separated cameras to store (front, wrist, overhead)"
+        "--cameras",
+        default="front",
+        help="comma-separated cameras stored at --image-size; the first feeds phi_vis "
+        "(front, overhead, left_shoulder, right_shoulder, wrist)",
     )
     p.add_argument(
         "--image-size", type=_size, default=(128, 128), help="WIDTHxHEIGHT of stored images (default 128x128)"
     )
+    p.add_argument(
+        "--display-cameras",
+        default="",
+        help="comma-separated cameras also stored at --display-size for the dashboard (default none)",
+    )
+    p.add_argument(
+        "--display-size",
+        type=_size,
+        default=(256, 256),
+        help="WIDTHxHEIGHT of display renders (default 256x256)",
+    )
+    p.add_argument("--image-format", default="png", help="png (default, lossless), webp or jpeg")
     p.add_argument("--no-annotate", action="store_true", help="store demos without skill labels")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -217,6 +289,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     cams = tuple(c.strip() for c in args.cameras.split(",") if c.strip())
+    display = tuple(c.strip() for c in args.display_cameras.split(",") if c.strip())
     report = build_library(
         args.out,
         tasks=args.tasks,
@@ -226,6 +299,9 @@ def run(args: argparse.Namespace) -> int:
         image_size=args.image_size,
         annotate=not args.no_annotate,
         progress=not args.no_progress,
+        display_cameras=display,
+        display_size=args.display_size,
+        image_format=args.image_format,
     )
     print(
         f"{report.out}: added {len(report.added)}, already present {len(report.skipped)}, "

@@ -3,7 +3,8 @@
 ::
 
     dr eval --grid components --tasks unseen --seeds 3 --episodes 5 --out runs/NAME [--workers N]
-            [--predictor recompose|icl] [--planner expert|llm] [--resume] [--ray-address local]
+            [--predictor recompose|icl] [--planner llm|expert] [--resume] [--ray-address local]
+            [--env mujoco|rlbench] [--rotation-rounding floor|round] [--prompt-style xicm]
     dr eval report RUN_DIR            # report.md / report.json / figures, printed as Markdown
     dr eval trace RUN_DIR METHOD TASK EPISODE SEED   # one episode's stored trace (JSON)
     dr eval quality --tasks unseen --episodes 5      # retrieval quality without an LLM
@@ -61,7 +62,38 @@ def _add_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, help="the run directory (created, or continued with --resume)")
     p.add_argument("--grid", default="components", help=f"one of: {', '.join(GRIDS)} (default components)")
     p.add_argument("--values", help="comma list replacing the grid's values, e.g. --values 0,10,20")
-    p.add_argument("--tasks", default="unseen", help="a split (unseen, unseen_l1, ...) or a comma list")
+    p.add_argument(
+        "--tasks",
+        default="unseen",
+        help="a split (unseen, unseen_l1, unseen_l2, seen, all) or a comma list; read from the env's "
+        "task registry (with --env rlbench: the AGNOSTOS lists)",
+    )
+    p.add_argument(
+        "--env",
+        default="mujoco",
+        choices=["mujoco", "rlbench"],
+        help="mujoco: the embedded suite; rlbench: the AGNOSTOS tasks through the RLBench adapter "
+        "(manual install), same protocol code",
+    )
+    p.add_argument(
+        "--test-set",
+        type=Path,
+        help="RLBench: stored test episodes (<task>/all_variations/episodes/episode<i>, as "
+        "AGNOSTOS) replayed with reset_to_demo; default: scenes drawn from seeds",
+    )
+    p.add_argument(
+        "--pose-jitter-mm",
+        type=float,
+        default=3.0,
+        help="what a seed varies physically: each object's x, y moved by up to this many mm "
+        "from the stored scene, per (episode, seed) (default 3; 0: seeds replay one scene, and "
+        "deterministic methods then give copies, which the report flags)",
+    )
+    p.add_argument(
+        "--no-oracle-row",
+        action="store_true",
+        help="with the LLM planner, skip the extra row of the grid's last method on the oracle plan",
+    )
     p.add_argument("--seeds", type=int, default=3, help="evaluation seeds (default 3, as AGNOSTOS)")
     p.add_argument("--episodes", type=int, default=25, help="test episodes per task and seed (default 25)")
     p.add_argument("--max-steps", type=int, default=None, help="step limit (default: the task's, 25)")
@@ -104,6 +136,11 @@ def _config(args: argparse.Namespace):
         encoder=backends.encoder,
         llm=dict(backends.llm),
         dr=DRConfig.from_cli(args).to_dict(),
+        env=args.env,
+        test_set=str(args.test_set.resolve()) if args.test_set else "",
+        prompt_style=args.prompt_style,
+        pose_jitter_mm=args.pose_jitter_mm,
+        oracle_row=not args.no_oracle_row,
     )
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from dr_core.config import DRConfig
 from dr_core.data.paths import default_library_path
+from dr_core.prompting import PROMPT_STYLES
 from dr_core.rollout import run_episode
 from dr_core.workspace import PLANNERS, PREDICTORS, BackendConfig, Workspace
 
@@ -44,7 +45,17 @@ def add_backend_arguments(p: argparse.ArgumentParser) -> None:
         "--planner",
         default="llm",
         choices=PLANNERS,
-        help="llm: the planning agent; expert: the task's expert skills",
+        help="llm (default): the planning agent on the LLM, with the nearest library demos as "
+        "examples; expert: the ORACLE PLAN, the scripted expert's own labels for this episode "
+        "(an upper bound no real planner has; reports mark it 'oracle plan')",
+    )
+    g.add_argument(
+        "--prompt-style",
+        default=None,
+        choices=PROMPT_STYLES,
+        help="ICL prompt: skill_augmented (the paper, sec. 3.4) or xicm (X-ICM's exact strings: "
+        "its system prompt and ['instruction': l, {obj: [x, y, z]}]>[[...]] lines, no other "
+        "field); default: by ablation (sa-icl skill_augmented, bs/ddl/cdl xicm)",
     )
 
 
@@ -103,20 +114,31 @@ def run(args: argparse.Namespace) -> int:
     cfg = DRConfig.from_cli(args)
     ws = Workspace(args.library or default_library_path(), cfg, backends_from_args(args))
     try:
-        planner = ws.planner(
-            plan=parse_plan(args.plan) if args.plan else None,
-            task=args.task,
-            seed=args.seed,
-            variation=args.variation,
-        )
-        predictor = ws.predictor(args.predictor, ablation=args.ablation, planner=planner)
         env = ws.make_env(args.task, args.env)
         try:
+            # The episode's own variation (the one the seed draws when none is given): the
+            # oracle plan must be the plan of this episode's instruction.
+            env.reset(seed=args.seed, variation=args.variation)
+            variation = int(env.get_state().get("variation") or 0)
+        except BaseException:
+            env.close()
+            raise
+        from dr_core.predictors import ICLConfig
+
+        try:
+            planner = ws.planner(
+                plan=parse_plan(args.plan) if args.plan else None,
+                task=args.task,
+                seed=args.seed,
+                variation=variation,
+            )
+            icl = ICLConfig(prompt_style=args.prompt_style)
+            predictor = ws.predictor(args.predictor, ablation=args.ablation, planner=planner, icl=icl)
             result = run_episode(
                 env,
                 predictor,
                 seed=args.seed,
-                variation=args.variation,
+                variation=variation,
                 max_steps=args.max_steps,
                 requery_every=args.requery_every,
             )

@@ -272,3 +272,12 @@ class Demo:
                 f"demo record is missing field {e.args[0]!r}; a demo needs "
                 "id, task, instruction and keyframes"
             ) from None
+        except LibraryError:
+            raise
+        except (TypeError, ValueError, AttributeError) as e:
+            # A hand-edited or damaged record (a list where a table belongs, text for a number).
+            raise LibraryError(
+                f"demo record {str(d.get('id', '?'))[:80] if isinstance(d, Mapping) else '?'!r} is malformed "
+                f"({type(e).__name__}: {str(e)[:200]}); a demo needs id, task, instruction and keyframes, "
+                "each keyframe frame, gripper_pose {position, quat_wxyz} and gripper_open"
+            ) from None

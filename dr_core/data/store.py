@@ -15,7 +15,9 @@ who or what set each label, when, and the previous value, and can be undone.
 
 from __future__ import annotations
 
+import errno
 import json
+import logging
 import os
 import re
 import shutil
@@ -34,6 +36,8 @@ from dr_core.actions import ActionCodec
 from dr_core.data.records import Demo, Keyframe
 from dr_core.exceptions import LibraryError
 from dr_core.skills.labels import SkillLabel, Vocabulary, default_vocabulary
+
+log = logging.getLogger("dr.store")
 
 SCHEMA_VERSION = 1
 FORMAT_NAME = "dr-library"
@@ -56,6 +60,62 @@ class LibraryCorruptError(LibraryError):
 
 class LibraryVersionError(LibraryError):
     """The library was written with another schema version."""
+
+
+class LibraryReadOnlyError(LibraryError):
+    """The library folder or database cannot be written (read-only folder or file system)."""
+
+
+class LibraryDiskFullError(LibraryError):
+    """The disk holding the library is full; nothing of the failed write was kept."""
+
+
+class LibraryReplacedError(LibraryError):
+    """The database file or its WAL file was deleted or replaced under an open store.
+
+    Writing on would go into a deleted file and be lost, so the store refuses every further
+    write; reopen the library (restart the dashboard) to go on.
+    """
+
+
+# SQLite primary result codes (sqlite3.Error.sqlite_errorcode & 0xFF) that are about the
+# folder or the disk, not about the database's contents.
+_SQLITE_PERM, _SQLITE_READONLY, _SQLITE_IOERR, _SQLITE_FULL, _SQLITE_CANTOPEN = 3, 8, 10, 13, 14
+
+
+def _folder_error(e: BaseException, root: Path) -> LibraryError | None:
+    """The clear error for a full disk or a read-only folder behind ``e``, else None."""
+    code = getattr(e, "sqlite_errorcode", None)
+    primary = code & 0xFF if isinstance(code, int) else None
+    err = getattr(e, "errno", None)
+    if primary == _SQLITE_FULL or err in (errno.ENOSPC, errno.EDQUOT):
+        return LibraryDiskFullError(
+            f"the disk holding the library at {root} is full ({e}); the change was not saved. "
+            "Free some space and try again"
+        )
+    writable = os.access(root, os.W_OK) and (
+        not (root / DB_NAME).exists() or os.access(root / DB_NAME, os.W_OK)
+    )
+    if (
+        primary in (_SQLITE_READONLY, _SQLITE_PERM)
+        or err in (errno.EROFS, errno.EACCES, errno.EPERM)
+        or (primary in (_SQLITE_CANTOPEN, _SQLITE_IOERR) and not writable)
+    ):
+        return LibraryReadOnlyError(
+            f"the library at {root} cannot be written ({e}): the folder or {DB_NAME} is read-only "
+            f"(SQLite also needs to create {DB_NAME}-wal and {DB_NAME}-shm next to it). Make the "
+            "folder and its files writable, or copy the library to a writable folder"
+        )
+    return None
+
+
+def _file_id(path: Path) -> tuple[int, int] | None:
+    """(device, inode) of ``path``, or None when it is missing."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return None
+    return (st.st_dev, st.st_ino)
 
 
 class DemoNotFoundError(LibraryError, KeyError):
@@ -102,6 +162,11 @@ class TaskMeta:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> TaskMeta:
+        if not isinstance(d, Mapping):
+            raise LibraryCorruptError(
+                f"a task in the library metadata must be a table with name, objects and "
+                f"movable_objects, got {type(d).__name__}"
+            )
         return cls(
             name=str(d["name"]),
             objects=tuple(d.get("objects", ())),
@@ -180,7 +245,18 @@ class LibraryMetadata:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> LibraryMetadata:
+        if not isinstance(d, Mapping):
+            raise LibraryCorruptError(
+                "library metadata must be a JSON object with suite, bounds_min, bounds_max "
+                f"(and optionally voxels, rot_step_deg, tasks, cameras, image_size), got {type(d).__name__}"
+            )
+        tasks = d.get("tasks", {})
+        if not isinstance(tasks, Mapping):
+            raise LibraryCorruptError(
+                f"library metadata 'tasks' must map task names to tables, got {type(tasks).__name__}"
+            )
         try:
+            _check_codec_fields(d)
             return cls(
                 suite=str(d["suite"]),
                 bounds_min=d["bounds_min"],
@@ -195,6 +271,31 @@ class LibraryMetadata:
             )
         except KeyError as e:
             raise LibraryCorruptError(f"library metadata lacks {e.args[0]!r}") from None
+        except LibraryError:
+            raise
+        except (TypeError, ValueError, OverflowError, AttributeError) as e:
+            # A hand-edited or damaged record: name the field rules rather than Python's error.
+            raise LibraryCorruptError(
+                f"library metadata is malformed ({type(e).__name__}: {str(e)[:200]}); valid: suite text, "
+                "bounds_min/bounds_max 3 finite numbers each (max > min), voxels a positive integer, "
+                "rot_step_deg dividing 360, cameras a list of names, image_size [width, height]"
+            ) from None
+
+
+def _check_codec_fields(d: Mapping[str, Any]) -> None:
+    """The codec part of stored metadata, checked with the config's rules (ConfigError -> corrupt)."""
+    from dr_core.config import check_codec_values
+    from dr_core.exceptions import ConfigError
+
+    try:
+        check_codec_values(
+            voxels=d.get("voxels", 100),
+            rot_step_deg=d.get("rot_step_deg", 5.0),
+            bounds_min=d["bounds_min"],
+            bounds_max=d["bounds_max"],
+        )
+    except ConfigError as e:
+        raise LibraryCorruptError(f"library metadata: {e}") from None
 
 
 # -- query results ----------------------------------------------------------------------------
@@ -296,13 +397,23 @@ def _check_id(demo_id: str) -> None:
         )
 
 
-def _save_png(image: np.ndarray, path: Path) -> None:
+IMAGE_FORMATS = ("png", "webp", "jpeg")  # png lossless; webp/jpeg lossy, a tenth of the size
+
+
+def _save_png(image: np.ndarray, path: Path, image_format: str = "png") -> None:
     from PIL import Image  # pillow is in the sim extra; only writing images needs it
 
     arr = np.asarray(image)
     if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] not in (3, 4):
         raise LibraryError(f"images must be H x W x 3 uint8 arrays, got {arr.dtype} {arr.shape}")
-    Image.fromarray(arr).save(path, format="PNG", optimize=True)
+    if image_format == "png":
+        Image.fromarray(arr).save(path, format="PNG", optimize=True)
+    elif image_format == "webp":
+        Image.fromarray(arr).save(path, format="WEBP", quality=75, method=4)
+    elif image_format == "jpeg":
+        Image.fromarray(arr[..., :3]).save(path, format="JPEG", quality=85)
+    else:
+        raise LibraryError(f"unknown image format {image_format!r}; valid: {', '.join(IMAGE_FORMATS)}")
 
 
 class LibraryStore:
@@ -320,6 +431,11 @@ class LibraryStore:
         self._lock = threading.RLock()
         self._metadata = metadata
         self.vocabulary = vocabulary or default_vocabulary()
+        # The database and WAL files this connection uses; a change means they were deleted or
+        # replaced under us (see _check_files).
+        self._db_id = _file_id(root / DB_NAME)
+        self._wal_id = _file_id(root / f"{DB_NAME}-wal")
+        self._replaced: str | None = None
 
     # -- opening ----------------------------------------------------------------------------
     @staticmethod
@@ -343,9 +459,14 @@ class LibraryStore:
             raise NotALibraryError(
                 f"{root} is not empty and holds no library; choose an empty or new directory"
             )
-        root.mkdir(parents=True, exist_ok=True)
-        (root / IMAGES_DIR).mkdir(exist_ok=True)
-        conn = cls._connect(root / DB_NAME)
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+            (root / IMAGES_DIR).mkdir(exist_ok=True)
+            conn = cls._connect(root / DB_NAME)
+        except (OSError, sqlite3.Error) as e:
+            raise (
+                _folder_error(e, root) or LibraryError(f"cannot create a library in {root}: {e}")
+            ) from None
         try:
             conn.execute("PRAGMA journal_mode = WAL")
             conn.executescript("BEGIN;" + _SCHEMA + "COMMIT;")
@@ -362,6 +483,11 @@ class LibraryStore:
             conn.execute("BEGIN")
             conn.executemany("INSERT INTO meta(key, value) VALUES (?, ?)", rows)
             conn.execute("COMMIT")
+        except sqlite3.Error as e:
+            conn.close()
+            raise (
+                _folder_error(e, root) or LibraryError(f"cannot create a library in {root}: {e}")
+            ) from None
         except Exception:
             conn.close()
             raise
@@ -388,6 +514,9 @@ class LibraryStore:
             conn.execute("PRAGMA journal_mode = WAL")
             tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
         except sqlite3.DatabaseError as e:
+            clear = _folder_error(e, root)
+            if clear is not None:
+                raise clear from None
             raise LibraryCorruptError(
                 f"{db} is not a readable SQLite database ({e}); rebuild the library"
             ) from None
@@ -397,7 +526,13 @@ class LibraryStore:
             meta = {r["key"]: r["value"] for r in conn.execute("SELECT key, value FROM meta")}
             if meta.get("format") != FORMAT_NAME:
                 raise NotALibraryError(f"{db} is not a D&R library (format {meta.get('format')!r})")
-            version = int(meta.get("schema_version", "0"))
+            try:
+                version = int(meta.get("schema_version", "0"))
+            except (TypeError, ValueError):
+                raise LibraryCorruptError(
+                    f"{db} has schema_version {str(meta.get('schema_version'))[:40]!r}; it must be an "
+                    f"integer (this dr_core reads version {SCHEMA_VERSION})"
+                ) from None
             if version != SCHEMA_VERSION:
                 newer = "a newer" if version > SCHEMA_VERSION else "an older"
                 raise LibraryVersionError(
@@ -409,13 +544,16 @@ class LibraryStore:
                 raise LibraryCorruptError(f"{db} lacks tables {sorted(missing)}; rebuild the library")
             try:
                 metadata = LibraryMetadata.from_dict(json.loads(meta["metadata"]))
-            except (KeyError, ValueError) as e:
-                raise LibraryCorruptError(f"{db} has unreadable metadata ({e})") from None
+            except (KeyError, ValueError, TypeError) as e:
+                raise LibraryCorruptError(f"{db} has unreadable metadata ({str(e)[:200]})") from None
         except LibraryError:
             conn.close()
             raise
         except sqlite3.DatabaseError as e:
             conn.close()
+            clear = _folder_error(e, root)
+            if clear is not None:
+                raise clear from None
             raise LibraryCorruptError(f"{db} is damaged ({e}); rebuild the library") from None
         return cls(root, conn, metadata, vocabulary)
 
@@ -442,18 +580,79 @@ class LibraryStore:
 
     # -- transactions -----------------------------------------------------------------------
     class _Tx:
-        def __init__(self, conn: sqlite3.Connection):
-            self.conn = conn
+        def __init__(self, store: LibraryStore):
+            self.store = store
+            self.conn = store._conn
 
         def __enter__(self) -> sqlite3.Connection:
-            self.conn.execute("BEGIN IMMEDIATE")
+            self.store._check_files("before")
+            try:
+                self.conn.execute("BEGIN IMMEDIATE")
+            except sqlite3.Error as e:
+                self.store._raise_clear(e)
+            try:
+                # Again under the write lock: a file swapped while we waited for it counts too.
+                self.store._check_files("before")
+            except LibraryReplacedError:
+                self.conn.execute("ROLLBACK")
+                raise
             return self.conn
 
         def __exit__(self, exc_type, exc, tb) -> None:
-            self.conn.execute("ROLLBACK" if exc_type else "COMMIT")
+            if exc_type is not None:
+                try:
+                    self.conn.execute("ROLLBACK")
+                except sqlite3.Error:
+                    pass  # SQLite already rolled back (e.g. after SQLITE_FULL)
+                if isinstance(exc, sqlite3.Error):
+                    self.store._raise_clear(exc)
+                return
+            try:
+                self.conn.execute("COMMIT")
+            except sqlite3.Error as e:
+                try:
+                    self.conn.execute("ROLLBACK")
+                except sqlite3.Error:
+                    pass
+                self.store._raise_clear(e)
+            self.store._check_files("after")
 
     def _tx(self) -> LibraryStore._Tx:
-        return LibraryStore._Tx(self._conn)
+        return LibraryStore._Tx(self)
+
+    def _raise_clear(self, e: sqlite3.Error) -> None:
+        """Re-raise a failed write's SQLite error as the library error a user can act on."""
+        clear = _folder_error(e, self.root)
+        if clear is not None:
+            raise clear from None
+        raise LibraryError(f"writing the library at {self.root} failed: {e}") from None
+
+    def _check_files(self, when: str) -> None:
+        """Refuse to write once library.db or its WAL file is not the one this connection uses.
+
+        While a connection is open SQLite never deletes the WAL file, so a missing or new one
+        means another process believed no one had the library open (its locks were dropped,
+        e.g. by a plain open() + close() of library.db in this process) and removed it: every
+        write from here would go into a deleted file and be lost.
+        """
+        if self._replaced is None:
+            db_id = _file_id(self.root / DB_NAME)
+            wal_id = _file_id(self.root / f"{DB_NAME}-wal")
+            if self._wal_id is None and db_id == self._db_id:
+                self._wal_id = wal_id  # the WAL file appears with the first write
+            elif db_id != self._db_id:
+                self._replaced = f"{DB_NAME} was {'deleted' if db_id is None else 'replaced'}"
+            elif wal_id != self._wal_id:
+                self._replaced = f"{DB_NAME}-wal was {'deleted' if wal_id is None else 'replaced'}"
+            if self._replaced is not None:
+                log.error("library %s: %s under an open store; writes refused", self.root, self._replaced)
+        if self._replaced is not None:
+            lost = " The change just committed may not have reached the disk." if when == "after" else ""
+            raise LibraryReplacedError(
+                f"the library at {self.root} changed under this program: {self._replaced} by another "
+                f"process while it was open here, so writes are refused (they would be lost).{lost} "
+                "Reopen the library (restart the dashboard) and check your last changes"
+            )
 
     # -- demos ------------------------------------------------------------------------------
     def add_demo(
@@ -464,9 +663,13 @@ class LibraryStore:
         initial_state: Mapping[str, Any] | None = None,
         extra: Mapping[str, Any] | None = None,
         overwrite: bool = False,
+        image_format: str = "png",
     ) -> None:
-        """Store a demo with its keyframes, labels and in-memory images, all or nothing."""
+        """Store a demo with its keyframes, labels and in-memory images (written as
+        ``image_format``: png, webp or jpeg), all or nothing."""
         _check_id(demo.id)
+        if image_format not in IMAGE_FORMATS:
+            raise LibraryError(f"unknown image format {image_format!r}; valid: {', '.join(IMAGE_FORMATS)}")
         with self._lock:
             exists = self.has_demo(demo.id)
             if exists and not overwrite:
@@ -475,7 +678,12 @@ class LibraryStore:
                 )
             images_root = self.root / IMAGES_DIR
             tmp = images_root / f".tmp-{uuid.uuid4().hex}"
-            tmp.mkdir(parents=True)
+            try:
+                tmp.mkdir(parents=True)
+            except OSError as e:
+                raise (
+                    _folder_error(e, self.root) or LibraryError(f"cannot write to {images_root}: {e}")
+                ) from None
             rows_img: list[tuple[str, int, str, str]] = []
             try:
                 for idx, kf in enumerate(demo.keyframes):
@@ -484,8 +692,12 @@ class LibraryStore:
                             rel = os.path.relpath(img, self.root) if img.is_absolute() else str(img)
                             rows_img.append((demo.id, idx, cam, rel))
                             continue
-                        name = f"kf{idx:03d}_{cam}.png"
-                        _save_png(img, tmp / name)
+                        name = f"kf{idx:03d}_{cam}.{'jpg' if image_format == 'jpeg' else image_format}"
+                        try:
+                            _save_png(img, tmp / name, image_format)
+                        except OSError as e:
+                            clear = _folder_error(e, self.root)
+                            raise (clear or LibraryError(f"cannot write image {tmp / name}: {e}")) from None
                         rows_img.append((demo.id, idx, cam, f"{IMAGES_DIR}/{demo.id}/{name}"))
                 now = time.time()
                 with self._tx() as c:
@@ -581,24 +793,42 @@ class LibraryStore:
             ).fetchall()
         by_idx: dict[int, dict[str, str]] = {}
         for r in imgs:
-            by_idx.setdefault(r["idx"], {})[r["camera"]] = r["path"]
+            if self._image_inside(r["path"]) is not None:
+                by_idx.setdefault(r["idx"], {})[r["camera"]] = r["path"]
         keyframes = []
         for r in kfs:
-            d = json.loads(r["data"])
-            d["images"] = by_idx.get(r["idx"], {})
-            d["label"] = (
-                {"text": r["label"], "source": r["label_source"] or "unknown", "labeled_at": r["label_at"]}
-                if r["label"]
-                else None
+            try:
+                d = json.loads(r["data"])
+                if not isinstance(d, dict):
+                    raise TypeError(f"the row holds a JSON {type(d).__name__}, not an object")
+                d["images"] = by_idx.get(r["idx"], {})
+                d["label"] = (
+                    {
+                        "text": r["label"],
+                        "source": r["label_source"] or "unknown",
+                        "labeled_at": r["label_at"],
+                    }
+                    if r["label"]
+                    else None
+                )
+                keyframes.append(Keyframe.from_dict(d, image_root=self.root))
+            except (KeyError, TypeError, ValueError, AttributeError, RecursionError) as e:
+                raise LibraryCorruptError(
+                    f"demo {demo_id!r}, keyframe {r['idx']} in {self.root / DB_NAME} is damaged "
+                    f"({type(e).__name__}: {str(e)[:200]}); a keyframe needs frame, gripper_pose "
+                    "{position, quat_wxyz} and gripper_open. Delete the demo "
+                    "(LibraryStore.delete_demo) or rebuild the library"
+                ) from None
+        try:
+            return Demo(
+                id=row["id"],
+                task=row["task"],
+                variation=row["variation"],
+                instruction=row["instruction"],
+                keyframes=tuple(keyframes),
             )
-            keyframes.append(Keyframe.from_dict(d, image_root=self.root))
-        return Demo(
-            id=row["id"],
-            task=row["task"],
-            variation=row["variation"],
-            instruction=row["instruction"],
-            keyframes=tuple(keyframes),
-        )
+        except LibraryError as e:
+            raise LibraryCorruptError(f"demo {demo_id!r} in {self.root / DB_NAME} is damaged: {e}") from None
 
     def demos(self, task: str | None = None) -> Iterator[Demo]:
         for demo_id in self.demo_ids(task):
@@ -987,6 +1217,31 @@ class LibraryStore:
         if path is not None:
             Path(path).write_text(json.dumps(out, indent=2), encoding="utf-8")
         return out
+
+    # -- image files ------------------------------------------------------------------------
+    def _image_inside(self, rel: Any) -> Path | None:
+        """A stored image path resolved (symlinks followed), or None when that leaves the
+        library's image folder. Paths that leave it (``../``, absolute, symlinks out) are never
+        handed out: the dashboard would serve whatever they point at."""
+        if not isinstance(rel, str) or not rel or "\x00" in rel:
+            return None
+        images = getattr(self, "_images_real", None)
+        if images is None:
+            images = self._images_real = os.path.realpath(self.root / IMAGES_DIR) + os.sep
+        try:
+            target = os.path.realpath(self.root / rel)
+        except (OSError, ValueError):
+            return None
+        if not target.startswith(images):
+            log.warning("library %s: image path %r leaves %s; ignored", self.root, rel[:200], images)
+            return None
+        return Path(target)
+
+    def known_image_files(self) -> frozenset[Path]:
+        """Every stored image, resolved, that lies in the image folder (what may be served)."""
+        with self._lock:
+            rows = self._conn.execute("SELECT path FROM images").fetchall()
+        return frozenset(p for r in rows if (p := self._image_inside(r[0])) is not None)
 
     # -- checks -----------------------------------------------------------------------------
     def missing_images(self) -> list[str]:

@@ -17,7 +17,7 @@ encoded with the suite's codec (every expert pose must encode without clipping).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -28,6 +28,7 @@ from dr_core.envs.exceptions import DemoError, ExpertError
 from dr_core.keyframes import discover_keyframes
 
 STOP_ATOL = 0.1  # the keyframe rule's joint-velocity threshold (rad/s)
+DISPLAY_SUFFIX = "_display"  # image key of a camera's display render: front -> front_display
 
 
 @dataclass
@@ -98,8 +99,13 @@ def collect_demo(
     demo_id: str | None = None,
     codec: ActionCodec | None = None,
     record_every: int = 2,
+    display_cameras: Sequence[str] = (),
+    display_size: tuple[int, int] = (256, 256),
 ) -> DemoRecording:
     """Run the expert on episode ``seed`` of ``env``'s task and return the demo.
+
+    ``cameras`` are stored at the env's image size (what phi_vis reads); ``display_cameras``
+    are rendered again at ``display_size`` for the dashboard.
 
     Raises :class:`ExpertError` if the expert fails (a step fails or the task is not solved),
     :class:`DemoError` if the keyframes do not match the expert's waypoints or an action would
@@ -155,7 +161,12 @@ def collect_demo(
                         f"the codec workspace {codec.bounds_min.tolist()}..{codec.bounds_max.tolist()}"
                     )
                 action = codec.encode_action(pos, quat, obs.gripper_open)
-            keyframes.append(obs.to_keyframe(frame, action=action, cameras=cameras))
+            record = obs.to_keyframe(frame, action=action, cameras=cameras)
+            if display_cameras:  # larger renders for the dashboard, stored as <camera>_display
+                shown = env.render_display(display_cameras, display_size)
+                images = {**record.images, **{f"{c}{DISPLAY_SUFFIX}": im for c, im in shown.items()}}
+                record = replace(record, images=images)
+            keyframes.append(record)
     finally:
         env.set_state(final_state)
     demo = Demo(

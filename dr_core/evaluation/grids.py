@@ -50,6 +50,11 @@ class Method:
     encoder: str = "efficientnet-lite0"
     llm: Mapping[str, Any] = field(default_factory=lambda: {"backend": "embedded"})
     value: str = ""  # the grid value this method stands for (the x of an ablation curve)
+    planner: str = ""  # "" : the run's planner; "expert": the oracle plan (a separate row)
+
+    @property
+    def oracle(self) -> bool:
+        return self.planner == "expert"
 
     @property
     def uses_llm_for_actions(self) -> bool:
@@ -64,6 +69,7 @@ class Method:
             "encoder": self.encoder,
             "llm": dict(self.llm),
             "value": self.value,
+            "planner": self.planner,
         }
 
     def dr_config(self, base: DRConfig) -> DRConfig:
@@ -124,13 +130,21 @@ def make_grid(config: Any) -> list[Method]:
         else:
             m = Method(name=f"llm={v}", value=v, **{**base, "llm": _llm_spec(v)})
         out.append(m)
+    if out and getattr(config, "planner", "llm") == "llm" and getattr(config, "oracle_row", False):
+        if getattr(config, "env", "mujoco") == "mujoco":  # RLBench has no expert labels to plan with
+            # The grid's last (fullest) method once more on the oracle plan: its own row, so
+            # an LLM-planned number is never read against an oracle-planned one unawares.
+            last = out[-1]
+            out.append(replace(last, name=f"{last.name} (oracle plan)", planner="expert"))
     names = [m.name for m in out]
     if len(set(names)) != len(names):
         raise EvalError(f"grid values repeat: {', '.join(config.grid_values)}")
     return out
 
 
-def build_predictor(method: Method, workspace: Any, planner: Any, seed: int) -> Any:
+def build_predictor(
+    method: Method, workspace: Any, planner: Any, seed: int, *, prompt_style: str | None = None
+) -> Any:
     """The predictor of ``method`` for evaluation seed ``seed`` on ``workspace`` (a view whose
     DRConfig and backends are already the method's)."""
     from dr_core.predictors import ICLConfig
@@ -139,8 +153,14 @@ def build_predictor(method: Method, workspace: Any, planner: Any, seed: int) -> 
     if method.predictor == "icl":
         # A seed changes what is random in a method: the baseline's demo draw and the LLM's
         # sampling (temperature 0.1), as in AGNOSTOS's three seeds.
-        icl = ICLConfig(random_seed=random_seed, sampling_seed=seed)
-        return workspace.predictor("icl", ablation=method.ablation, planner=planner, icl=icl)
+        icl = ICLConfig(
+            random_seed=random_seed,
+            sampling_seed=seed,
+            prompt_style=prompt_style,
+        )
+        # The random baseline (X-ICM's) has no planner: its demos and prompt ignore a plan.
+        used = None if method.ablation == "bs" else planner
+        return workspace.predictor("icl", ablation=method.ablation, planner=used, icl=icl)
     if method.predictor == "recompose":
         cfg = workspace.config.retrieval
         selection = SELECTION_OF.get(method.ablation, "dual")

@@ -4,7 +4,8 @@ A run evaluates every method of a grid on the same scenes: test episode ``i`` of
 env reset with seed ``episode_seed_base + i``, and its initial state (``env.get_state()``) is
 stored in the run directory once, then replayed with ``env.reset(state=...)``. Evaluation seeds
 (3 by default, as in AGNOSTOS) repeat the whole set; a seed changes what is random in a method
-(the random-demo baseline's draw and the LLM's sampling seed), never the scenes.
+(the random-demo baseline's draw, the LLM's sampling seed) and, so that seeds are not copies
+of one deterministic episode, the scene by a few millimetres (``pose_jitter_mm``).
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from dr_core.config import DRConfig
 from dr_core.evaluation.exceptions import EvalError
 
@@ -24,14 +27,45 @@ PLANNERS = ("llm", "expert")
 EPISODE_SEED_BASE = 10_000  # far from the library builder's demo seeds, so no test scene is a demo's
 
 
-def resolve_tasks(spec: str | Sequence[str]) -> tuple[str, ...]:
-    """Task names from a split (seen, unseen, unseen_l1, unseen_l2, all) or a comma list."""
+ENVS = ("mujoco", "rlbench")
+
+
+def _rlbench_tasks(items: list[str]) -> tuple[str, ...]:
+    """AGNOSTOS task names (RLBench's spelling) from its splits or a list."""
+    from dr_core.envs.rlbench_adapter import AGNOSTOS_TASKS, agnostos_tasks
+
+    splits = {
+        "seen": agnostos_tasks("seen"),
+        "unseen": agnostos_tasks("unseen"),
+        "unseen_l1": agnostos_tasks(level=1),
+        "unseen_l2": agnostos_tasks(level=2),
+        "all": AGNOSTOS_TASKS,
+    }
+    out: list[str] = []
+    for item in items:
+        names = splits.get(item, (item,))
+        for name in names:
+            if name not in AGNOSTOS_TASKS:
+                raise EvalError(
+                    f"unknown AGNOSTOS task or split {name!r}; splits: {', '.join(splits)}; tasks: "
+                    f"{', '.join(AGNOSTOS_TASKS)}"
+                )
+            if name not in out:
+                out.append(name)
+    return tuple(out)
+
+
+def resolve_tasks(spec: str | Sequence[str], env: str = "mujoco") -> tuple[str, ...]:
+    """Task names from a split (seen, unseen, unseen_l1, unseen_l2, all) or a comma list: the
+    MuJoCo suite's registry, or with ``env="rlbench"`` the AGNOSTOS lists."""
     from dr_core.envs import SPLITS, task_names
     from dr_core.envs.exceptions import UnknownTaskError
 
     items = [s.strip() for s in (spec.split(",") if isinstance(spec, str) else spec) if s.strip()]
     if not items:
         raise EvalError(f"no tasks given; give a split ({', '.join(SPLITS)}) or task names")
+    if env == "rlbench":
+        return _rlbench_tasks(items)
     out: list[str] = []
     for item in items:
         names = task_names(item) if item in SPLITS else [item]
@@ -78,12 +112,28 @@ class EvalConfig:
     llm: Mapping[str, Any] = field(default_factory=lambda: {"backend": "embedded"})
     dr: Mapping[str, Any] = field(default_factory=lambda: DRConfig().to_dict())
     episode_seed_base: int = EPISODE_SEED_BASE
+    env: str = "mujoco"  # or "rlbench": the AGNOSTOS tasks through the RLBench adapter
+    # RLBench: a folder of stored test episodes (<task>/all_variations/episodes/episode<i>, the
+    # AGNOSTOS protocol), replayed with reset_to_demo; empty: scenes drawn from seeds.
+    test_set: str = ""
+    prompt_style: str | None = None  # ICL prompt; None: by ablation
+    # What a seed varies physically: every object's x and y moved by up to this many mm
+    # (uniform, drawn per (episode, seed)) from the stored scene. 0: seeds replay one scene.
+    pose_jitter_mm: float = 3.0
+    oracle_row: bool = True  # with the LLM planner, also run the last method on the oracle plan
 
     def __post_init__(self) -> None:
         from dr_core.evaluation.grids import GRIDS
         from dr_core.predictors.icl import ABLATIONS
+        from dr_core.prompting import PROMPT_STYLES
 
-        object.__setattr__(self, "tasks", resolve_tasks(self.tasks))
+        if self.env not in ENVS:
+            raise EvalError(f"unknown env {self.env!r}; valid: {', '.join(ENVS)}")
+        if self.prompt_style is not None and self.prompt_style not in PROMPT_STYLES:
+            raise EvalError(f"unknown prompt style {self.prompt_style!r}; valid: {', '.join(PROMPT_STYLES)}")
+        if not (isinstance(self.pose_jitter_mm, int | float) and 0 <= self.pose_jitter_mm <= 20):
+            raise EvalError(f"pose_jitter_mm must be a number in 0..20 (mm), got {self.pose_jitter_mm!r}")
+        object.__setattr__(self, "tasks", resolve_tasks(self.tasks, self.env))
         object.__setattr__(self, "grid_values", tuple(str(v) for v in self.grid_values))
         object.__setattr__(self, "llm", dict(self.llm))
         object.__setattr__(self, "dr", DRConfig.from_dict(self.dr).to_dict())  # validates
@@ -138,6 +188,19 @@ class EvalConfig:
         text = json.dumps(self.to_dict(), sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
+    @property
+    def seed_variation(self) -> str:
+        """What differs between this run's evaluation seeds, in words (for the report)."""
+        parts = []
+        if self.pose_jitter_mm > 0 and self.env == "mujoco":
+            parts.append(
+                f"object poses jittered by up to ±{self.pose_jitter_mm:g} mm in x and y per seed "
+                "(uniform, drawn per episode and seed)"
+            )
+        parts.append("the random baseline's demo draw (seed 42 + s, anew for every query)")
+        parts.append("the LLM's sampling seed (decoding is greedy, so only a changed prompt changes a reply)")
+        return "; ".join(parts)
+
 
 @dataclass(frozen=True, kw_only=True)
 class TestEpisode:
@@ -171,10 +234,87 @@ class TestEpisode:
         )
 
 
-def draw_test_episodes(task: str, n: int, seed_base: int = EPISODE_SEED_BASE) -> list[TestEpisode]:
-    """Reset ``task`` with seeds ``seed_base .. seed_base + n - 1`` and keep each initial state."""
+def jitter_scene(env: Any, state: Mapping[str, Any], rng: np.random.Generator, mm: float) -> dict[str, Any]:
+    """``state`` with every task object's x and y moved by up to ``mm`` millimetres.
+
+    Free objects move through their free joint, fixed ones (bins, cabinets, targets) through
+    their root body's pose; the result is the env's own snapshot of the moved scene, so the
+    episode replays it exactly.
+    """
+    env.reset(state=state)
+    sim = env.sim
+    moved = False
+    fixed = set(state.get("fixed_bodies", {}))
+    for name in env.task.objects:
+        d = rng.uniform(-mm, mm, size=2) / 1000.0
+        try:
+            adr = sim.model.joint(f"{name}_free").qposadr[0]
+        except KeyError:
+            adr = None
+        if adr is not None:
+            sim.data.qpos[adr : adr + 2] += d
+            moved = True
+        elif name in fixed:
+            sim.model.body_pos[sim.body_id(name)][:2] += d
+            moved = True
+    if not moved:
+        return dict(state)
+    sim.forward()
+    return env.get_state()
+
+
+def stored_rlbench_episodes(root: str | Path, task: str, n: int) -> list[TestEpisode]:
+    """The first ``n`` stored test episodes of ``task`` under an AGNOSTOS/RLBench test set."""
+    folder = Path(root) / task / "all_variations" / "episodes"
+    eps = [folder / f"episode{i}" for i in range(n)]
+    missing = [str(e) for e in eps if not e.is_dir()]
+    if missing:
+        raise EvalError(f"the test set lacks {len(missing)} episode folder(s) of {task}, e.g. {missing[0]}")
+    out = []
+    for i, e in enumerate(eps):
+        variation = 0
+        vfile = e / "variation_number.pkl"
+        if vfile.exists():
+            from dr_core.importers.rlbench_pickle import safe_load
+
+            try:
+                variation = int(safe_load(vfile))
+            except Exception:  # noqa: BLE001 - an unreadable number leaves variation 0
+                variation = 0
+        out.append(
+            TestEpisode(task=task, index=i, env_seed=i, variation=variation, state={"episode": str(e)})
+        )
+    return out
+
+
+def draw_test_episodes(
+    task: str, n: int, seed_base: int = EPISODE_SEED_BASE, env_backend: str = "mujoco"
+) -> list[TestEpisode]:
+    """Reset ``task`` with seeds ``seed_base .. seed_base + n - 1`` and keep each initial state.
+
+    On RLBench a scene is kept as its seed and variation (RLBench cannot snapshot a scene):
+    the episode is replayed by resetting with them."""
     from dr_core.envs import make_env
 
+    if env_backend == "rlbench":
+        env = make_env(task, "rlbench")
+        try:
+            out = []
+            for i in range(n):
+                env.reset(seed=seed_base + i)
+                state = env.get_state()
+                out.append(
+                    TestEpisode(
+                        task=task,
+                        index=i,
+                        env_seed=seed_base + i,
+                        variation=int(state.get("variation") or 0),
+                        state={},
+                    )
+                )
+            return out
+        finally:
+            env.close()
     env = make_env(task, render=False)
     try:
         out = []
@@ -211,7 +351,10 @@ def load_or_draw_test_episodes(run_dir: str | Path, config: EvalConfig) -> dict[
                 )
             out[task] = eps[: config.episodes]
             continue
-        eps = draw_test_episodes(task, config.episodes, config.episode_seed_base)
+        if config.env == "rlbench" and config.test_set:
+            eps = stored_rlbench_episodes(config.test_set, task, config.episodes)
+        else:
+            eps = draw_test_episodes(task, config.episodes, config.episode_seed_base, config.env)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".partial")
         payload = {

@@ -5,12 +5,15 @@ the run's grid, the demos selected for the planner's S_hat are scored by the **s
 recall** |T(S*) ∩ ∪_d T(S_d)| / |T(S*)| (T: the coverage tokens, verbs and verb bigrams, of
 the coverage-aware library), beside the random selection of the same number of demos
 (averaged over the evaluation seeds). The **plan match** is how often S_hat equals S*,
-beside how often a random library demo's skill sequence does. With ``planner="expert"``,
+beside how often a random library demo's skill sequence does; **plan quality** per task adds
+the verb-sequence edit distance and the skill-token F1 of S_hat against S*, for whichever
+planner the run configures (the LLM planner by default, on any LLM backend). With ``planner="expert"``,
 S_hat is S* by construction (match 1.0), which isolates retrieval from planning.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -20,6 +23,60 @@ from dr_core.evaluation.grids import RANDOM_SEED_BASE, SELECTION_OF, make_grid
 from dr_core.evaluation.protocol import EvalConfig, draw_test_episodes
 from dr_core.evaluation.report import task_level
 from dr_core.retrieval import DualLibraryRetriever, coverage_tokens
+
+
+def verb_edit_distance(a: Sequence[Any], b: Sequence[Any]) -> int:
+    """Levenshtein distance between the verb sequences of two plans."""
+    va = [str(x).split("[", 1)[0] for x in a]
+    vb = [str(x).split("[", 1)[0] for x in b]
+    row = list(range(len(vb) + 1))
+    for i, x in enumerate(va, start=1):
+        prev, row[0] = row[0], i
+        for j, y in enumerate(vb, start=1):
+            prev, row[j] = row[j], min(row[j] + 1, row[j - 1] + 1, prev + (x != y))
+    return row[-1]
+
+
+def skill_token_f1(predicted: Sequence[Any], expert: Sequence[Any]) -> float:
+    """F1 of the plans' skill tokens: whole labels, ``Verb[objects]``, as multisets (a label
+    repeated in both counts as often as the fewer has it)."""
+    from collections import Counter
+
+    p, e = Counter(str(x) for x in predicted), Counter(str(x) for x in expert)
+    if not p and not e:
+        return 1.0
+    hit = sum((p & e).values())
+    if hit == 0:
+        return 0.0
+    precision, recall = hit / sum(p.values()), hit / sum(e.values())
+    return 2 * precision * recall / (precision + recall)
+
+
+def plan_metrics(predicted: Sequence[Any], expert: Sequence[Any]) -> dict[str, float]:
+    """A plan against the expert's: exact match, verb-sequence edit distance, skill-token F1."""
+    pred, exp = [str(x) for x in predicted], [str(x) for x in expert]
+    return {
+        "exact": float(pred == exp),
+        "verb_edit": float(verb_edit_distance(pred, exp)),
+        "f1": skill_token_f1(pred, exp),
+    }
+
+
+def _coverage_stats(result: Any, demos: list[Any]) -> dict[str, float]:
+    """What the coverage-aware library did for one query: its picks, the plan tokens the dynamic
+    demos missed (the gap), how many of those the picks filled, and how many tasks the dynamic
+    demos come from."""
+    gap = set(result.gap_before)
+    return {
+        "picks": float(len(result.coverage)),
+        "gap": float(len(gap)),
+        "filled": float(len(gap - set(result.gap_after))),
+        "dynamic_tasks": float(len({demos[d.index].task for d in result.dynamic})),
+    }
+
+
+def _mean_stats(cov: dict[str, list[dict[str, float]]]) -> dict[str, dict[str, float]]:
+    return {k: {f: float(np.mean([x[f] for x in v])) for f in v[0]} for k, v in cov.items() if v}
 
 
 def _recall(target: set[str], demos: list[Any], chosen: list[int]) -> float:
@@ -67,7 +124,10 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
         env = ws.make_env(task, render=config.encoder != "none")
         rec: dict[str, list[float]] = {c["name"]: [] for c in configs}
         rnd: dict[str, list[float]] = {c["name"]: [] for c in configs}
+        cov: dict[str, list[dict[str, float]]] = {c["name"]: [] for c in configs}
         match, match_random, ceiling = [], [], []
+        plans: list[dict[str, float]] = []
+        failures = 0
         try:
             for ep in draw_test_episodes(task, config.episodes, config.episode_seed_base):
                 descriptions, obs = env.reset(state=ep.state)
@@ -77,6 +137,8 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
                     plan = list(planner.plan(descriptions[0] if descriptions else "", obs))
                 except Exception:  # noqa: BLE001 - a failed plan retrieves with nothing
                     plan = []
+                    failures += 1
+                plans.append(plan_metrics(plan, expert))
                 target = coverage_tokens(expert)
                 ceiling.append(_recall(target, demos, list(range(len(demos)))))
                 expert_text = tuple(str(s) for s in expert)
@@ -89,7 +151,9 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
                     if c["selection"] == "dynamic":
                         chosen = r.retrieve(plan, feature, k_sim=n, k_cov=0).indices
                     elif c["selection"] == "dual":
-                        chosen = r.retrieve(plan, feature).indices
+                        result = r.retrieve(plan, feature)
+                        chosen = result.indices
+                        cov[c["name"]].append(_coverage_stats(result, demos))
                     else:
                         chosen = None
                     draws = [
@@ -115,8 +179,12 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
             "recall": {k: float(np.mean(v)) for k, v in rec.items()},
             "recall_random": {k: float(np.mean(v)) for k, v in rnd.items()},
             "recall_ceiling": float(np.mean(ceiling)),  # the whole library: what no selection beats
+            "coverage": _mean_stats(cov),
             "plan_match": float(np.mean(match)),
             "plan_match_random": float(np.mean(match_random)),
+            "plan_verb_edit": float(np.mean([p["verb_edit"] for p in plans])),
+            "plan_f1": float(np.mean([p["f1"] for p in plans])),
+            "plan_failures": failures,
         }
 
     def level_mean(level: int | None, field: str, name: str | None = None) -> float | None:
@@ -137,7 +205,7 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
     }
     plan = {
         f"{field}_{lvl_name}": level_mean(lvl, field)
-        for field in ("plan_match", "plan_match_random", "recall_ceiling")
+        for field in ("plan_match", "plan_match_random", "recall_ceiling", "plan_f1", "plan_verb_edit")
         for lvl, lvl_name in ((1, "l1"), (2, "l2"), (None, "all"))
     }
     return {
@@ -147,6 +215,7 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
         "summary": summary,
         "plan_match": plan,
         "planner": config.planner,
+        "llm": dict(config.llm),
     }
 
 
@@ -193,4 +262,58 @@ def quality_markdown(result: dict[str, Any]) -> str:
         f"{f(p['plan_match_random_all'])} |",
         "",
     ]
+    planner = (
+        "oracle plan (expert)" if result["planner"] == "expert" else f"LLM planner ({_llm_name(result)})"
+    )
+    lines += [
+        f"Plan quality per task against the expert plan, planner: {planner}. Exact match (%), "
+        "verb-sequence edit distance (mean), skill-token F1 (whole labels as multisets, mean).",
+        "",
+        "| Task | level | exact | verb edit | skill-token F1 | failed plans |",
+        "|---|---|---|---|---|---|",
+    ]
+    for task, v in result["tasks"].items():
+        lines.append(
+            f"| {task} | {v['level'] or '-'} | {f(v['plan_match'])} | {v['plan_verb_edit']:.2f} | "
+            f"{v['plan_f1']:.3f} | {v.get('plan_failures', 0)} |"
+        )
+    lines.append(
+        f"| **all** | | {f(p['plan_match_all'])} | {p['plan_verb_edit_all']:.2f} | {p['plan_f1_all']:.3f} | |"
+    )
+    lines.append("")
+    lines += _coverage_lines(result)
     return "\n".join(lines)
+
+
+def _llm_name(result: dict[str, Any]) -> str:
+    llm = result.get("llm") or {}
+    return ", ".join(f"{v}" for k, v in llm.items() if k in ("backend", "model", "runtime")) or "?"
+
+
+def _coverage_lines(result: dict[str, Any]) -> list[str]:
+    """Per task: the coverage library's picks, the gap tokens it filled, the dynamic demos' tasks."""
+    names = sorted({n for v in result["tasks"].values() for n in v.get("coverage", {})})
+    lines: list[str] = []
+    for name in names:
+        lines += [
+            f"Coverage-aware library ({name}), per task, means over episodes: picks = demos it adds; "
+            "gap = plan tokens the dynamic demos miss; filled = gap tokens the picks cover; "
+            "dyn. tasks = distinct tasks among the dynamic demos.",
+            "",
+            "| Task | level | picks | gap | filled | dyn. tasks | recall | random |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        with_picks = 0
+        for task, v in result["tasks"].items():
+            c = v.get("coverage", {}).get(name)
+            if c is None:
+                continue
+            with_picks += c["picks"] > 0
+            lines.append(
+                f"| {task} | {v['level'] or '-'} | {c['picks']:.1f} | {c['gap']:.1f} | {c['filled']:.1f} | "
+                f"{c['dynamic_tasks']:.1f} | {100 * v['recall'][name]:.1f} | "
+                f"{100 * v['recall_random'][name]:.1f} |"
+            )
+        n = len(result["tasks"])
+        lines += ["", f"Tasks where the coverage library adds demos: {with_picks} of {n}.", ""]
+    return lines

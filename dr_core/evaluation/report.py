@@ -89,14 +89,72 @@ def summarize(
     return out
 
 
+def _mean(values: list[float]) -> float | None:
+    return float(np.mean(values)) if values else None
+
+
+def method_extras(metrics: list[dict[str, Any]], tasks: tuple[str, ...], methods: list[str], seeds: int):
+    """Per method: plan quality per task (against the expert plan), demos really in the
+    prompt, the rotation rounding, and whether its seeds gave different episodes at all."""
+    out: dict[str, Any] = {}
+    for m in methods:
+        rows = [r for r in metrics if r["method"] == m]
+        per_task: dict[str, Any] = {}
+        for t in tasks:
+            q = [r["plan_quality"] for r in rows if r["task"] == t and r.get("plan_quality")]
+            per_task[t] = {
+                "f1": _mean([x["f1"] for x in q]),
+                "exact": _mean([x["exact"] for x in q]),
+                "verb_edit": _mean([x["verb_edit"] for x in q]),
+                "episodes": len(q),
+            }
+        q_all = [r["plan_quality"] for r in rows if r.get("plan_quality")]
+        demos = [n for r in rows for n in r.get("demos_in_prompt") or []]
+        by_scene: dict[tuple[str, int], set[str]] = {}
+        for r in rows:
+            if r.get("actions_digest"):
+                by_scene.setdefault((r["task"], r["episode"]), set()).add(r["actions_digest"])
+        multi = [v for k, v in by_scene.items() if sum(1 for r in rows if (r["task"], r["episode"]) == k) > 1]
+        differ = sum(len(v) > 1 for v in multi)
+        out[m] = {
+            "plan_quality": {
+                "tasks": per_task,
+                "f1": _mean([x["f1"] for x in q_all]),
+                "exact": _mean([x["exact"] for x in q_all]),
+                "verb_edit": _mean([x["verb_edit"] for x in q_all]),
+            },
+            "plan_source": next((r["plan_source"] for r in rows if r.get("plan_source")), ""),
+            "demos_in_prompt": {
+                "mean": _mean([float(n) for n in demos]),
+                "min": min(demos) if demos else None,
+                "max": max(demos) if demos else None,
+                "queries": len(demos),
+            },
+            "rotation_rounding": sorted({r["rotation_rounding"] for r in rows if r.get("rotation_rounding")}),
+            "seeds": {
+                "scenes_compared": len(multi),
+                "scenes_differing": differ,
+                # Every seed of every scene acted identically: the std is over copies.
+                "copies": seeds > 1 and bool(multi) and differ == 0,
+            },
+        }
+    return out
+
+
 def build_report(run_dir: str | Path) -> dict[str, Any]:
     """The JSON report of a run directory."""
     with RunStore.open(run_dir) as store:
         info = store.info()
         cfg = store.config()
         rows = list(store.rows())
+        metrics = store.metrics()
     methods = [m["name"] for m in info["methods"]]
     summary = summarize(rows, cfg.tasks, methods, cfg.seeds)
+    extras = method_extras(metrics, cfg.tasks, methods, cfg.seeds)
+    planners = {
+        m["name"]: "oracle plan" if (m.get("planner") or cfg.planner) == "expert" else "LLM planner"
+        for m in info["methods"]
+    }
     expected = cfg.episodes * cfg.seeds * len(cfg.tasks)
     agnostos = is_agnostos_run(cfg.tasks)
     return {
@@ -110,6 +168,10 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
         "episodes_stored": {m: sum(v["episodes"] for v in summary[m]["tasks"].values()) for m in methods},
         "harness_errors": sum(r.outcome == HARNESS_ERROR for r in rows),
         "results": summary,
+        "extras": extras,
+        "planners": planners,
+        "seed_variation": cfg.seed_variation,
+        "rotation_rounding": cfg.dr_config.codec.rotation_rounding,
         "benchmark_note": None if agnostos else DIFFERENT_BENCHMARK,
         "reference": [r.__dict__ for r in reference_results()] if agnostos else [],
     }
@@ -128,21 +190,28 @@ def to_markdown(report: dict[str, Any]) -> str:
     l2 = [t["name"] for t in tasks if t["level"] == 2]
     other = [t["name"] for t in tasks if t["level"] not in (1, 2)]
     cols = [*l1, "L-1", *l2, "L-2", *other, "All"]
-    head = ["Method", *(abbreviation(c) for c in cols)]
+    head = ["Method", "Plan", *(abbreviation(c) for c in cols)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    extras = report.get("extras") or {}
+    planners = report.get("planners") or {}
     for m in report["methods"]:
         res = report["results"][m["name"]]
+        copies = bool(extras.get(m["name"], {}).get("seeds", {}).get("copies"))
         cells = []
         for c in cols:
             if c == "L-1":
-                cells.append(_fmt(res["level1"]) if l1 else "-")
+                cells.append(_fmt(res["level1"], not copies) if l1 else "-")
             elif c == "L-2":
-                cells.append(_fmt(res["level2"]) if l2 else "-")
+                cells.append(_fmt(res["level2"], not copies) if l2 else "-")
             elif c == "All":
-                cells.append(_fmt(res["overall"]))
+                cells.append(_fmt(res["overall"], not copies) + (" (seeds are copies)" if copies else ""))
             else:
                 cells.append(_fmt(res["tasks"][c], with_std=False))
-        lines.append("| " + " | ".join([m["name"], *cells]) + " |")
+        default = "oracle plan" if report["config"].get("planner") == "expert" else "LLM planner"
+        plan = planners.get(m["name"]) or default
+        lines.append(
+            "| " + " | ".join([m["name"], f"**{plan}**" if plan == "oracle plan" else plan, *cells]) + " |"
+        )
     for ref in report.get("reference") or []:
         cells = []
         for c in cols:
@@ -152,11 +221,17 @@ def to_markdown(report: dict[str, Any]) -> str:
             else:
                 v = ref["tasks"].get(c)
                 cells.append("-" if v is None else f"{v:.1f}")
-        lines.append("| " + " | ".join([f"{ref['method']} (published)", *cells]) + " |")
+        lines.append("| " + " | ".join([f"{ref['method']} (published)", "LLM planner", *cells]) + " |")
     cfg = report["config"]
     n = report["episodes_expected_per_method"]
     out = [
-        f"# Evaluation: grid `{cfg['grid']}`, predictor `{cfg['predictor']}`, planner `{cfg['planner']}`",
+        f"# Evaluation: grid `{cfg['grid']}`, predictor `{cfg['predictor']}`, planner "
+        + (
+            "`expert` (oracle plan: the expert's own labels)"
+            if cfg["planner"] == "expert"
+            else f"`{cfg['planner']}`"
+        )
+        + (f", env `{cfg['env']}`" if cfg.get("env", "mujoco") != "mujoco" else ""),
         "",
         f"Success rate (%) per task (mean over {cfg['seeds']} seed(s)); level and overall columns: "
         f"mean ± std over seeds. {cfg['episodes']} test episode(s) per task and seed, step limit "
@@ -166,6 +241,7 @@ def to_markdown(report: dict[str, Any]) -> str:
         *lines,
         "",
     ]
+    out += _extras_markdown(report, [*l1, *l2, *other])
     partial = {k: v for k, v in report["episodes_stored"].items() if v < n}
     if partial:
         out.append(
@@ -197,6 +273,64 @@ def to_markdown(report: dict[str, Any]) -> str:
                 "",
             ]
     return "\n".join(out)
+
+
+def _extras_markdown(report: dict[str, Any], tasks: list[str]) -> list[str]:
+    """Plan quality per task, demos in the prompt, what the seeds vary."""
+    extras = report.get("extras") or {}
+    if not extras:
+        return []
+    planners = report.get("planners") or {}
+    out: list[str] = []
+    llm_methods = [m["name"] for m in report["methods"] if planners.get(m["name"]) == "LLM planner"]
+    with_q = [m for m in llm_methods if extras[m]["plan_quality"]["f1"] is not None]
+    if with_q:
+        # Every LLM-planned method of a run plans the same scenes; one row per method anyway,
+        # since a seed's jitter can change a plan.
+        out += [
+            "Plan quality of the LLM planner against the expert (oracle) plan, per task: "
+            "skill-token F1 (whole labels as multisets); All: F1 / exact match % / verb-sequence "
+            "edit distance.",
+            "",
+            "| Method | " + " | ".join(abbreviation(t) for t in tasks) + " | All |",
+            "|" + "---|" * (len(tasks) + 2),
+        ]
+        for m in with_q:
+            q = extras[m]["plan_quality"]
+            cells = ["-" if q["tasks"][t]["f1"] is None else f"{q['tasks'][t]['f1']:.2f}" for t in tasks]
+            out.append(
+                f"| {m} | "
+                + " | ".join(cells)
+                + f" | {q['f1']:.2f} / {100 * q['exact']:.0f}% / {q['verb_edit']:.2f} |"
+            )
+        out.append("")
+    out += ["Demos actually in the prompt (ICL) or recomposed from (recomposer), per query:", ""]
+    for m in report["methods"]:
+        d = extras[m["name"]]["demos_in_prompt"]
+        if d["mean"] is None:
+            out.append(f"- {m['name']}: no query reached the prompt")
+        else:
+            out.append(
+                f"- {m['name']}: mean {d['mean']:.1f} (min {d['min']}, max {d['max']}, "
+                f"{d['queries']} queries)"
+            )
+    out += [
+        "",
+        f"Rotation rounding: {report.get('rotation_rounding', 'floor')} "
+        "(floor: the paper's appendix; round: X-ICM's code).",
+        "",
+    ]
+    out += [f"What the seeds vary: {report.get('seed_variation', '')}.", ""]
+    for m in report["methods"]:
+        sd = extras[m["name"]]["seeds"]
+        if sd["scenes_compared"]:
+            note = " - seeds are copies: its std is not a measurement" if sd["copies"] else ""
+            out.append(
+                f"- {m['name']}: {sd['scenes_differing']}/{sd['scenes_compared']} scenes acted "
+                f"differently across seeds{note}"
+            )
+    out.append("")
+    return out
 
 
 def write_figures(report: dict[str, Any], out_dir: Path) -> dict[str, Any]:

@@ -108,18 +108,27 @@ class EpisodeWorker:
         self.workspace.close()
 
     def _env(self, task: str, render: bool) -> Any:
+        if self.config.env == "rlbench":
+            render = True  # RLBench renders its cameras always: one env per task
         key = (task, render)
         if key not in self._envs:
-            self._envs[key] = self.workspace.make_env(task, render=render)
+            if self.config.env == "rlbench":
+                self._envs[key] = self.workspace.make_env(task, "rlbench")
+            else:
+                self._envs[key] = self.workspace.make_env(task, render=render)
         return self._envs[key]
 
     def _view(self, m: Method, unit: WorkUnit) -> Any:
         from dr_core.llm.recording import RecordingClient
         from dr_core.workspace import BackendConfig
 
-        backends = BackendConfig(llm=dict(m.llm), encoder=m.encoder, planner=self.config.planner)
+        # Native runtimes answer from a worker process: a llama.cpp crash fails one episode
+        # (its row records the error and --resume retries it), not the whole run.
+        llm_spec = {"isolation": "auto", **m.llm}
+        planner = m.planner or self.config.planner
+        backends = BackendConfig(llm=llm_spec, encoder=m.encoder, planner=planner)
         view = self.workspace.derive(config=m.dr_config(self.config.dr_config), backends=backends)
-        if m.uses_llm_for_actions or self.config.planner == "llm":
+        if m.uses_llm_for_actions or planner == "llm":
             # The model is built once per worker, behind one memo of greedy replies (the same
             # prompt under another seed is answered once); each episode gets its own reply file.
             key = json.dumps(dict(m.llm), sort_keys=True, default=str)
@@ -144,17 +153,19 @@ class EpisodeWorker:
             m = self.methods[unit.method]
             view = self._view(m, unit)
             planner = view.planner(task=unit.task, seed=ep.env_seed, variation=ep.variation)
-            predictor = build_predictor(m, view, planner, unit.seed)
+            predictor = build_predictor(m, view, planner, unit.seed, prompt_style=self.config.prompt_style)
             env = self._env(unit.task, render=m.encoder != "none")
             result = run_episode(
                 env,
                 predictor,
                 seed=ep.env_seed,
                 variation=ep.variation,
-                state=ep.state,
+                state=self._scene(env, ep, unit.seed),
                 max_steps=self.config.max_steps,
                 requery_every=self.config.requery_every,
             )
+            trace = result.to_dict()
+            trace["metrics"] = self._metrics(view, ep, trace)
         except Exception as e:  # noqa: BLE001 - kept as a row, so one bad episode never ends a run
             return EpisodeRow(
                 method=unit.method,
@@ -182,8 +193,51 @@ class EpisodeWorker:
             reason=result.reason,
             steps=len(result.steps),
             wall_s=result.wall_s,
-            trace=result.to_dict(),
+            trace=trace,
         )
+
+    def _scene(self, env: Any, ep: TestEpisode, seed: int) -> dict[str, Any] | None:
+        """The stored scene, jittered by a few mm for this seed (MuJoCo); on RLBench a stored
+        test episode folder, or None to reset from the episode's seed and variation."""
+        if self.config.env == "rlbench":
+            return dict(ep.state) if ep.state else None
+        if self.config.pose_jitter_mm <= 0:
+            return dict(ep.state)
+        import numpy as np
+
+        from dr_core.evaluation.protocol import jitter_scene
+
+        rng = np.random.default_rng([ep.env_seed, int(seed)])
+        return jitter_scene(env, ep.state, rng, self.config.pose_jitter_mm)
+
+    def _metrics(self, view: Any, ep: TestEpisode, trace: dict[str, Any]) -> dict[str, Any]:
+        """What the report aggregates without reading whole traces: plan quality against the
+        expert plan, demos really in the prompt, the codec, a digest of the actions."""
+        import hashlib
+
+        from dr_core.evaluation.quality import plan_metrics
+
+        decisions = [d.get("trace", d) for d in trace.get("decisions", [])]
+        first = next((d for d in decisions if d.get("plan")), None)
+        out: dict[str, Any] = {
+            "plan_source": first.get("plan_source", "") if first else "",
+            "demos_in_prompt": [
+                d.get("demos_in_prompt") for d in decisions if d.get("demos_in_prompt") is not None
+            ],
+            "rotation_rounding": view.codec.rotation_rounding,
+            "actions_digest": hashlib.sha256(
+                json.dumps([d.get("actions", []) for d in decisions]).encode()
+            ).hexdigest()[:16],
+        }
+        if self.config.env == "mujoco":
+            try:
+                expert = [str(x) for x in view.expert_plan(ep.task, ep.env_seed, ep.variation)]
+            except Exception:  # noqa: BLE001 - no expert plan: no plan quality for this row
+                expert = None
+            if expert is not None:
+                plan = list(first["plan"]) if first else []
+                out["plan_quality"] = {**plan_metrics(plan, expert), "plan": plan, "expert": expert}
+        return out
 
 
 # -- worker processes --------------------------------------------------------------------------

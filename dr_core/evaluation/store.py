@@ -14,6 +14,7 @@ flight; ``resume`` skips what is stored (episodes that failed inside the harness
 from __future__ import annotations
 
 import json
+import re
 import sqlite3
 import subprocess
 import time
@@ -276,6 +277,18 @@ class RunStore:
                 trace=json.loads(r[11]) if r[11] else {},
             )
 
+    def metrics(self) -> list[dict[str, Any]]:
+        """Every row's key and the small ``metrics`` dict of its trace (plan quality, demos in
+        the prompt, action digest), read without loading whole traces."""
+        out = []
+        sql = (
+            "SELECT method, task, episode, seed, json_extract(trace_json, '$.metrics') FROM episodes "
+            "WHERE run = ? ORDER BY method, task, episode, seed"
+        )
+        for m, t, e, sd, js in self._conn.execute(sql, (self.run_id,)):
+            out.append({"method": m, "task": t, "episode": int(e), "seed": int(sd), **json.loads(js or "{}")})
+        return out
+
     def trace(self, method: str, task: str, episode: int, seed: int) -> dict[str, Any]:
         """One episode's full trace (EpisodeResult.to_dict()); the error names what is stored."""
         r = self._conn.execute(
@@ -296,4 +309,5 @@ def record_path(run_dir: str | Path, method: str, task: str, episode: int, seed:
     """Where an episode's LLM replies are recorded: one file per episode, so parallel workers
     never append to the same file."""
     safe = method.replace("/", "_").replace(":", "_").replace("=", "-")
+    safe = re.sub(r"[^A-Za-z0-9_.+-]+", "_", safe).strip("_")  # "x (oracle plan)" -> x_oracle_plan
     return Path(run_dir) / "llm" / safe / task / f"{episode:03d}-s{seed}.jsonl"

@@ -12,14 +12,18 @@ from dr_core.importers.rlbench import (
     load_object_names,
     save_to_library,
 )
-from dr_core.importers.rlbench_pickle import safe_load, safe_loads
+from dr_core.importers.rlbench_pickle import PickleLimits, safe_load, safe_loads
+from dr_core.importers.sandbox import ImportSandbox, SandboxLimits
 
 __all__ = [
     "EpisodeProblem",
     "EpisodeRef",
     "ImportReport",
+    "ImportSandbox",
+    "PickleLimits",
     "RLBenchImportConfig",
     "RLBenchImportError",
+    "SandboxLimits",
     "UnsafePickleError",
     "find_episodes",
     "import_episode",

@@ -33,9 +33,9 @@ import numpy as np
 
 from dr_core.actions import ActionCodec, quat_xyzw_to_wxyz
 from dr_core.data.records import Demo, ImageRef, Keyframe, ObjectState, Pose
-from dr_core.importers.exceptions import RLBenchImportError
+from dr_core.importers.exceptions import RLBenchImportError, UnsafePickleError
 from dr_core.importers.rlbench_images import decode_depth_png, decode_mask_png, object_positions
-from dr_core.importers.rlbench_pickle import RLBenchDemo, RLBenchObservation, safe_load
+from dr_core.importers.rlbench_pickle import RLBenchDemo, RLBenchObservation, brief, safe_load
 from dr_core.keyframes import discover_keyframes
 
 CAMERAS = ("left_shoulder", "right_shoulder", "overhead", "wrist", "front")
@@ -46,6 +46,8 @@ MISC_NAME_KEYS = ("object_names", "mask_id_to_name", "handle_to_name", "mask_nam
 _EPISODE_RE = re.compile(r"^episode(\d+)$")
 _VARIATION_RE = re.compile(r"^variation(\d+)$")
 _DT = 0.05  # RLBench's control period; used only to difference joint positions into velocities
+MAX_IMAGE_PIXELS = 4096 * 4096  # RLBench renders 128x128 .. 512x512; larger PNGs are refused
+MAX_VECTOR = 1_000_000  # values in one low-dim attribute (poses have 7, joints ~7)
 
 ObjectNames = Mapping[int, str] | Mapping[str, Mapping[int, str]]
 
@@ -125,6 +127,7 @@ class EpisodeRef:
     task: str
     episode: int
     variation: int | None = None  # from a variation<V> folder; variation_number.pkl wins
+    root: Path | None = None  # the dataset folder (resolved); files must stay inside it
 
 
 def _describe(path: Path) -> EpisodeRef:
@@ -160,9 +163,16 @@ def find_episodes(root: str | Path, tasks: Iterable[str] | None = None) -> list[
         candidates = [root]
     else:
         candidates = [p for p in root.rglob("episode*") if p.is_dir() and _EPISODE_RE.match(p.name)]
-    refs = sorted(
-        (_describe(p.resolve()) for p in candidates), key=lambda r: (r.task, r.variation or 0, r.episode)
-    )
+    base = root.resolve()
+
+    def ref_for(p: Path) -> EpisodeRef:
+        # A symlinked episode that leaves the dataset keeps its own path (and is refused at
+        # import); the others are named by their real path as before.
+        real = p.resolve()
+        ref = _describe(real if real.is_relative_to(base) else p.absolute())
+        return replace(ref, root=base)
+
+    refs = sorted((ref_for(p) for p in candidates), key=lambda r: (r.task, r.variation or 0, r.episode))
     if tasks is not None:
         wanted = list(tasks)
         found = sorted({r.task for r in refs})
@@ -191,6 +201,17 @@ class FrameImages(Protocol):
         ...
 
 
+def inside_dataset(path: Path, root: Path | None) -> Path:
+    """``path`` with symlinks resolved, refused when that leaves the dataset folder ``root``."""
+    real = Path(path).resolve()
+    if root is not None and not real.is_relative_to(root):
+        raise RLBenchImportError(
+            f"{path} leads to {real}, outside the dataset {root} (a symlink?); files outside the "
+            "dataset are refused"
+        )
+    return real
+
+
 def _read_png(path: Path) -> np.ndarray:
     from PIL import Image, UnidentifiedImageError
 
@@ -198,9 +219,14 @@ def _read_png(path: Path) -> np.ndarray:
         raise RLBenchImportError(f"missing image {path}")
     try:
         with Image.open(path) as im:
+            # The header gives the size: refuse a decompression bomb before decoding it.
+            if im.width * im.height > MAX_IMAGE_PIXELS:
+                raise RLBenchImportError(
+                    f"image {path} is {im.width}x{im.height}; at most {MAX_IMAGE_PIXELS} pixels are read"
+                )
             return np.asarray(im.convert("RGB"))
-    except (UnidentifiedImageError, OSError, ValueError) as e:
-        raise RLBenchImportError(f"corrupt image {path}: {e}") from None
+    except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as e:
+        raise RLBenchImportError(f"corrupt image {path}: {str(e)[:200]}") from None
 
 
 def camera_near_far(misc: Mapping[str, Any], camera: str) -> tuple[float, float] | None:
@@ -211,8 +237,9 @@ def camera_near_far(misc: Mapping[str, Any], camera: str) -> tuple[float, float]
 class EpisodeFolderImages:
     """:class:`FrameImages` over an episode folder's ``<cam>_{rgb,depth,mask}/<i>.png`` files."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, root: Path | None = None):
         self.path = Path(path)
+        self.root = root
         names = {p.name for p in self.path.iterdir() if p.is_dir()}
         found = {n.rsplit("_", 1)[0] for n in names if n.rsplit("_", 1)[-1] in ("rgb", "depth", "mask")}
         known = [c for c in CAMERAS if c in found]
@@ -225,7 +252,8 @@ class EpisodeFolderImages:
     def _file(self, camera: str, kind: str, frame: int) -> Path | None:
         if f"{camera}_{kind}" not in self._dirs:
             return None
-        return self.path / f"{camera}_{kind}" / f"{frame}.png"
+        p = self.path / f"{camera}_{kind}" / f"{frame}.png"
+        return inside_dataset(p, self.root) if p.exists() else p
 
     def rgb_ref(self, camera: str, frame: int) -> ImageRef | None:
         p = self._file(camera, "rgb", frame)
@@ -250,15 +278,46 @@ class EpisodeFolderImages:
 
 
 # -- observations -> Demo ---------------------------------------------------------------------
+def numbers(value: Any, what: str, max_values: int = MAX_VECTOR) -> np.ndarray:
+    """A float array from an untrusted number, array or (nested) list, checked before numpy
+    converts it: numpy would walk a small self-sharing list of lists for ever."""
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in "biuf" or value.size > max_values:
+            raise RLBenchImportError(
+                f"{what} must be a numeric array of at most {max_values} values, got {brief(value)}"
+            )
+        return value.astype(float)
+    if isinstance(value, int | float | np.number | np.bool_):
+        return np.asarray(float(value))
+    if isinstance(value, list | tuple):
+        seen, stack = 0, [(value, 0)]
+        while stack:
+            v, depth = stack.pop()
+            if isinstance(v, list | tuple):
+                seen += len(v)
+                if depth > 3 or seen > max_values:
+                    raise RLBenchImportError(f"{what} must be a small list of numbers, got {brief(value)}")
+                stack.extend((x, depth + 1) for x in v)
+            elif not isinstance(v, int | float | np.number | np.bool_):
+                raise RLBenchImportError(f"{what} must hold numbers only, got {brief(value)}")
+        try:
+            return np.asarray(value, dtype=float)
+        except (ValueError, TypeError):
+            raise RLBenchImportError(
+                f"{what} must be a rectangular list of numbers, got {brief(value)}"
+            ) from None
+    raise RLBenchImportError(f"{what} must be numbers, got {type(value).__name__}")
+
+
 def _array(obs: Any, name: str, frame: int, length: int | None = None) -> np.ndarray:
     value = getattr(obs, name, None)
     if value is None:
         raise RLBenchImportError(f"frame {frame} has no {name}")
-    a = np.asarray(value, dtype=float).reshape(-1)
+    a = numbers(value, f"frame {frame}: {name}").reshape(-1)
     if length is not None and a.shape != (length,):
         raise RLBenchImportError(f"frame {frame}: {name} must have {length} values, got {a.shape[0]}")
     if not np.all(np.isfinite(a)):
-        raise RLBenchImportError(f"frame {frame}: {name} is not finite: {a.tolist()}")
+        raise RLBenchImportError(f"frame {frame}: {name} is not finite: {brief(a.tolist())}")
     return a
 
 
@@ -280,7 +339,7 @@ def pose_from_rlbench(gripper_pose: Sequence[float]) -> Pose:
     """RLBench's ``[x, y, z, qx, qy, qz, qw]`` -> :class:`Pose` (quat_wxyz)."""
     p = np.asarray(gripper_pose, dtype=float).reshape(-1)
     if p.shape != (7,):
-        raise RLBenchImportError(f"gripper_pose must be [x, y, z, qx, qy, qz, qw], got {p.tolist()}")
+        raise RLBenchImportError(f"gripper_pose must be [x, y, z, qx, qy, qz, qw], got {brief(p.tolist())}")
     return Pose(position=tuple(p[:3]), quat_wxyz=quat_xyzw_to_wxyz(p[3:]))
 
 
@@ -295,6 +354,8 @@ def scene_at(
 ) -> dict[str, ObjectState]:
     """Named object positions at one frame, pooled over ``cameras``."""
     misc = getattr(obs, "misc", None) or {}
+    if not isinstance(misc, dict):
+        raise RLBenchImportError(f"frame {frame}: misc must be a dict, got {type(misc).__name__}")
     views = []
     for cam in cameras:
         k, t = misc.get(f"{cam}_camera_intrinsics"), misc.get(f"{cam}_camera_extrinsics")
@@ -304,7 +365,14 @@ def scene_at(
         if k is None or t is None:
             warnings.append(f"frame {frame}: misc lacks {cam}_camera_intrinsics/extrinsics; camera skipped")
             continue
-        views.append((dm[0], dm[1], np.asarray(k, dtype=float), np.asarray(t, dtype=float)))
+        views.append(
+            (
+                dm[0],
+                dm[1],
+                numbers(k, f"{cam}_camera_intrinsics", 9),
+                numbers(t, f"{cam}_camera_extrinsics", 16),
+            )
+        )
     if not views:
         return {}
     id_names = names
@@ -347,6 +415,8 @@ def demo_from_observations(
             f"no images for camera(s) {', '.join(missing_img)}; found: {', '.join(cams) or 'none'}"
         )
     misc0 = getattr(observations[0], "misc", None) or {}
+    if not isinstance(misc0, dict):
+        raise RLBenchImportError(f"frame 0: misc must be a dict, got {type(misc0).__name__}")
     names = config.names_for(task) or misc_object_names(misc0)
     if names is None and pos_cams:
         warnings.append(
@@ -370,7 +440,9 @@ def demo_from_observations(
                 frame=f,
                 gripper_pose=pose,
                 gripper_open=is_open,
-                joint_positions=() if jp is None else tuple(np.asarray(jp, dtype=float).reshape(-1)),
+                joint_positions=()
+                if jp is None
+                else tuple(numbers(jp, f"frame {f}: joint_positions").reshape(-1)),
                 scene=scene,
                 images=imgs,
                 action=action,
@@ -388,29 +460,47 @@ def demo_id_for(task: str, variation: int, episode: int) -> str:
     return f"rlbench-{task}-var{variation}-ep{episode}"
 
 
-def _load_pickle(path: Path, what: str) -> Any:
+def _load_pickle(path: Path, what: str, root: Path | None = None) -> Any:
     if not path.is_file():
         raise RLBenchImportError(f"missing {what} {path}")
+    real = inside_dataset(path, root)
     try:
-        return safe_load(path)
-    except RLBenchImportError:
+        return safe_load(real)
+    except UnsafePickleError as e:
+        raise UnsafePickleError(f"{what} {path}: {e}") from None
+    except RLBenchImportError as e:
+        raise RLBenchImportError(f"corrupt {what} {path}: {e}") from None
+    except MemoryError:
         raise
     except Exception as e:  # corrupt pickles raise anything from EOFError to IndexError
-        raise RLBenchImportError(f"corrupt {what} {path}: {type(e).__name__}: {e}") from None
+        raise RLBenchImportError(f"corrupt {what} {path}: {type(e).__name__}: {str(e)[:200]}") from None
 
 
 def import_episode(ref: EpisodeRef, config: RLBenchImportConfig | None = None) -> tuple[Demo, list[str]]:
-    """Read one episode folder into a :class:`Demo`; returns (demo, warnings)."""
+    """Read one episode folder into a :class:`Demo` in this process; returns (demo, warnings).
+
+    For untrusted data use :func:`import_rlbench`, which runs this in a limited child process.
+    """
     config = config or RLBenchImportConfig()
-    low_dim = _load_pickle(ref.path / LOW_DIM_PICKLE, "low-dim pickle")
+    root = ref.root if ref.root is not None else Path(ref.path).resolve()
+    inside_dataset(ref.path, root)
+    low_dim = _load_pickle(ref.path / LOW_DIM_PICKLE, "low-dim pickle", root)
     if not isinstance(low_dim, RLBenchDemo | list | tuple):
         raise RLBenchImportError(
             f"{ref.path / LOW_DIM_PICKLE} holds a {type(low_dim).__name__}, expected an RLBench Demo"
         )
-    observations = list(low_dim)
+    if isinstance(low_dim, RLBenchDemo):
+        obs_list = low_dim.__dict__.get("_observations")
+        if not isinstance(obs_list, list | tuple):
+            raise RLBenchImportError(
+                f"{ref.path / LOW_DIM_PICKLE}: the Demo's observations must be a list, got {brief(obs_list)}"
+            )
+        observations = list(obs_list)
+    else:
+        observations = list(low_dim)
     if not all(isinstance(o, RLBenchObservation) for o in observations):
         raise RLBenchImportError(f"{ref.path / LOW_DIM_PICKLE} must hold RLBench Observations only")
-    descriptions = _load_pickle(ref.path / DESCRIPTIONS_PICKLE, "descriptions pickle")
+    descriptions = _load_pickle(ref.path / DESCRIPTIONS_PICKLE, "descriptions pickle", root)
     if (
         not isinstance(descriptions, list | tuple)
         or not descriptions
@@ -418,22 +508,24 @@ def import_episode(ref: EpisodeRef, config: RLBenchImportConfig | None = None) -
     ):
         raise RLBenchImportError(
             f"{ref.path / DESCRIPTIONS_PICKLE} must hold a non-empty list of strings, "
-            f"got {descriptions!r:.80}"
+            f"got {brief(descriptions)}"
         )
     warnings: list[str] = []
     vpath = ref.path / VARIATION_PICKLE
     if vpath.is_file():
-        variation = _load_pickle(vpath, "variation pickle")
+        variation = _load_pickle(vpath, "variation pickle", root)
         if isinstance(variation, np.integer):
             variation = int(variation)
-        if not isinstance(variation, int) or isinstance(variation, bool):
-            raise RLBenchImportError(f"{vpath} must hold an int, got {variation!r:.80}")
+        if not isinstance(variation, int) or isinstance(variation, bool) or not 0 <= variation < 10**6:
+            raise RLBenchImportError(
+                f"{vpath} must hold a variation number 0..999999, got {brief(variation)}"
+            )
     else:
         variation = ref.variation if ref.variation is not None else 0
         warnings.append(f"no {VARIATION_PICKLE}; variation {variation} taken from the folder name")
     demo, more = demo_from_observations(
         observations,
-        EpisodeFolderImages(ref.path),
+        EpisodeFolderImages(ref.path, root),
         demo_id=demo_id_for(ref.task, variation, ref.episode),
         task=ref.task,
         variation=variation,
@@ -497,33 +589,83 @@ class ImportReport:
         }
 
 
+def _id_problem(demo_id: str) -> str | None:
+    """Why ``demo_id`` cannot name a demo in a library (None when it can)."""
+    from dr_core.data.store import _check_id
+    from dr_core.exceptions import LibraryError
+
+    try:
+        _check_id(demo_id)
+    except LibraryError as e:
+        return f"{e}; rename the task folder"
+    return None
+
+
 def import_rlbench(
     root: str | Path,
     config: RLBenchImportConfig | None = None,
     tasks: Iterable[str] | None = None,
     progress: Callable[[int, int, EpisodeRef], None] | None = None,
+    sandbox: Any = "default",
 ) -> ImportReport:
     """Import every episode under ``root``; a bad episode is reported and skipped, never fatal.
 
+    A task folder whose name cannot name a demo, and two episode folders that make the same
+    demo id (``episode1`` next to ``episode0001``), are errors of those episodes.
+
     Args:
         progress: called as ``progress(i, total, ref)`` before each episode (for a progress bar).
+        sandbox: :class:`~dr_core.importers.sandbox.SandboxLimits` of the child process that
+            reads the (untrusted) files; ``"default"`` for the default limits; ``None`` reads
+            them in this process (trusted data only).
     """
+    from dr_core.importers.sandbox import ImportSandbox, SandboxLimits
+
     config = config or RLBenchImportConfig()
     refs = find_episodes(root, tasks)
     demos, errors, warnings = [], [], []
-    for i, ref in enumerate(refs):
-        if progress is not None:
-            progress(i, len(refs), ref)
-        try:
-            demo, warns = import_episode(ref, config)
-        except Exception as e:  # one bad episode must not stop the batch
-            msg = str(e) if isinstance(e, RLBenchImportError) else f"{type(e).__name__}: {e}"
-            errors.append(EpisodeProblem(path=ref.path, task=ref.task, episode=ref.episode, message=msg))
-            continue
-        demos.append(demo)
-        # Identical warnings on every frame would flood the report; keep each once.
-        for w in dict.fromkeys(warns):
-            warnings.append(EpisodeProblem(path=ref.path, task=ref.task, episode=ref.episode, message=w))
+    by_id: dict[str, EpisodeRef] = {}
+    box = None
+    if sandbox is not None and refs:
+        box = ImportSandbox(config, SandboxLimits() if sandbox == "default" else sandbox)
+    try:
+        for i, ref in enumerate(refs):
+            if progress is not None:
+                progress(i, len(refs), ref)
+
+            def problem(msg: str, ref: EpisodeRef = ref) -> None:
+                errors.append(EpisodeProblem(path=ref.path, task=ref.task, episode=ref.episode, message=msg))
+
+            bad_id = _id_problem(demo_id_for(ref.task, ref.variation or 0, ref.episode))
+            if bad_id is not None:
+                problem(f"task folder {ref.task!r} cannot name a demo: {bad_id}")
+                continue
+            try:
+                demo, warns = box.import_episode(ref) if box is not None else import_episode(ref, config)
+            except Exception as e:  # one bad episode must not stop the batch
+                msg = str(e) if isinstance(e, RLBenchImportError) else f"{type(e).__name__}: {str(e)[:300]}"
+                problem(msg)
+                continue
+            bad_id = _id_problem(demo.id)
+            if bad_id is not None:
+                problem(bad_id)
+                continue
+            if demo.id in by_id:
+                first = by_id[demo.id]
+                problem(
+                    f"{ref.path.name} and {first.path.name} both make demo id {demo.id!r} (episode "
+                    f"numbers are compared as numbers); rename one folder. {first.path.name} was "
+                    f"imported, {ref.path.name} skipped"
+                )
+                continue
+            by_id[demo.id] = ref
+            demos.append(demo)
+            # Identical warnings on every frame would flood the report; keep each once.
+            for w in dict.fromkeys(warns):
+                warnings.append(EpisodeProblem(path=ref.path, task=ref.task, episode=ref.episode, message=w))
+    finally:
+        if box is not None:
+            box.close()
     return ImportReport(
         root=Path(root),
         episodes_found=len(refs),

@@ -11,14 +11,26 @@ the globals RLBench's files need, each mapped to our own stand-in or to a checke
 - a handful of inert builtins (``set``, ``frozenset``, ``complex``, ...).
 
 Every other global is refused with :class:`UnsafePickleError` before anything is called.
+
+Resources are bounded too, because a pickle of a few hundred bytes can ask for gigabytes:
+the file is scanned (:func:`check_pickle_ops`) before loading for memo indices and object
+sizes past :data:`LIMITS`; the allowed callables refuse sizes past them (``bytearray(10**10)``,
+``set(range(10**10))``, ``_frombuffer`` of an integer, huge array shapes); and everything the
+pickle can reach is immutable (the callables are frozen wrappers, the record classes refuse
+attribute changes), so one file cannot change how the next one loads. The importer also runs
+the whole load in a child process with memory and time limits (:mod:`.sandbox`).
 """
 
 from __future__ import annotations
 
 import io
+import math
 import pickle
+import pickletools
+import reprlib
 from collections import OrderedDict
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +39,47 @@ import numpy as np
 from dr_core.importers.exceptions import RLBenchImportError, UnsafePickleError
 
 
-class _StandIn:
+@dataclass(frozen=True, kw_only=True)
+class PickleLimits:
+    """What one untrusted pickle may ask for (RLBench's own files stay far below)."""
+
+    max_file_bytes: int = 512 * 1024**2
+    max_bytes: int = 256 * 1024**2  # one bytes / str / bytearray object, one array's data
+    max_items: int = 1_000_000  # one container built by an allowed callable
+    max_memo: int = 1_000_000  # the largest memo index (the unpickler allocates up to it)
+
+
+LIMITS = PickleLimits()
+
+_BRIEF = reprlib.Repr()
+_BRIEF.maxlevel, _BRIEF.maxlist, _BRIEF.maxtuple, _BRIEF.maxdict = 3, 6, 6, 6
+_BRIEF.maxset = _BRIEF.maxfrozenset = _BRIEF.maxdeque = _BRIEF.maxarray = 6
+_BRIEF.maxstring = _BRIEF.maxother = _BRIEF.maxlong = 60
+
+
+def brief(obj: Any) -> str:
+    """A bounded repr of untrusted data: a few levels, a few items each, at most ~200 characters.
+
+    Plain ``repr`` of a small self-referencing or deeply shared pickle can take forever.
+    """
+    try:
+        text = _BRIEF.repr(obj)
+    except Exception as e:  # a stand-in's odd attribute, a recursion limit
+        text = f"<{type(obj).__name__} ({type(e).__name__} in repr)>"
+    return text if len(text) <= 200 else text[:197] + "..."
+
+
+class _FrozenClass(type):
+    """Metaclass of the record stand-ins: a pickle's BUILD cannot set attributes on them."""
+
+    def __setattr__(cls, name: str, value: Any) -> None:
+        raise UnsafePickleError(f"refused to change {cls.__name__}.{name}: record classes are read-only")
+
+    def __delattr__(cls, name: str) -> None:
+        raise UnsafePickleError(f"refused to delete {cls.__name__}.{name}: record classes are read-only")
+
+
+class _StandIn(metaclass=_FrozenClass):
     """Holds an unpickled object's attributes; never runs code of the original class."""
 
     _rlbench_name: tuple[str, str] = ("", "")
@@ -45,7 +97,7 @@ class _StandIn:
             )
         for key in state:
             if not isinstance(key, str):
-                raise UnsafePickleError(f"attribute names must be strings, got {key!r}")
+                raise UnsafePickleError(f"attribute names must be strings, got {brief(key)}")
         self.__dict__.update(state)
 
     def __getstate__(self) -> dict[str, Any]:
@@ -109,11 +161,95 @@ STAND_INS: dict[tuple[str, str], type[_StandIn]] = {
 }
 
 
-# -- numpy reconstruction, checked ------------------------------------------------------------
+# -- allowed callables, checked and frozen -------------------------------------------------
+class _Checked:
+    """An allowed global as the pickle sees it: callable, with no attribute it can change."""
+
+    __slots__ = ("_fn", "_name")
+
+    def __init__(self, fn: Callable[..., Any], name: str):
+        object.__setattr__(self, "_fn", fn)
+        object.__setattr__(self, "_name", name)
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return self._fn(*args, **kwargs)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise UnsafePickleError(f"refused to change {self._name}.{name}: the allow-list is read-only")
+
+    def __delattr__(self, name: str) -> None:
+        raise UnsafePickleError(f"refused to delete {self._name}.{name}: the allow-list is read-only")
+
+    def __reduce__(self) -> Any:
+        raise UnsafePickleError(f"{self._name} cannot be pickled")
+
+    def __repr__(self) -> str:
+        return f"<allowed {self._name}>"
+
+
+class _Token:
+    """``numpy.ndarray`` / ``builtins.object`` as arguments only: the pickle gets a token, so
+    NEWOBJ cannot call ``ndarray.__new__`` with a shape of its choosing."""
+
+    __slots__ = ("_name",)
+
+    def __init__(self, name: str):
+        object.__setattr__(self, "_name", name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise UnsafePickleError(f"refused to change {self._name}.{name}: the allow-list is read-only")
+
+    def __repr__(self) -> str:
+        return f"<allowed {self._name}>"
+
+
+_NDARRAY = _Token("numpy.ndarray")
+_OBJECT = _Token("builtins.object")
+
+
+def _too_big(what: str, n: int, limit: int) -> UnsafePickleError:
+    return UnsafePickleError(
+        f"refused {what} of {n} (the limit is {limit}): a pickle this small cannot hold it; "
+        "the file may be a decompression bomb"
+    )
+
+
+def _check_len(what: str, obj: Any, limit: int | None = None) -> None:
+    limit = LIMITS.max_items if limit is None else limit
+    try:
+        n = len(obj)
+    except Exception:
+        raise UnsafePickleError(f"{what} needs a sized container, got {type(obj).__name__}") from None
+    if n > limit:
+        raise _too_big(what, n, limit)
+
+
+def _array_bytes(shape: Any, dtype: np.dtype) -> int:
+    if isinstance(shape, int) and not isinstance(shape, bool):
+        shape = (shape,)
+    if not isinstance(shape, tuple) or not all(
+        isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape
+    ):
+        raise UnsafePickleError(f"a numpy shape must be a tuple of non-negative ints, got {brief(shape)}")
+    if len(shape) > 32:
+        raise UnsafePickleError(f"a numpy shape has at most 32 dimensions, got {len(shape)}")
+    n = math.prod(shape) * max(dtype.itemsize, 1)
+    if n > LIMITS.max_bytes:
+        raise _too_big("an array of bytes", n, LIMITS.max_bytes)
+    return n
+
+
 def _reconstruct(subtype: Any, shape: Any, dtype: Any) -> np.ndarray:
-    if subtype is not np.ndarray:
-        raise UnsafePickleError(f"numpy _reconstruct may only build numpy.ndarray, got {subtype!r}")
-    return np.ndarray.__new__(np.ndarray, shape, np.dtype(dtype))
+    if subtype is not _NDARRAY:
+        raise UnsafePickleError(f"numpy _reconstruct may only build numpy.ndarray, got {brief(subtype)}")
+    # numpy writes _reconstruct(ndarray, (0,), b'b'): a typecode, replaced by BUILD's state.
+    dt = (
+        dtype
+        if isinstance(dtype, np.dtype)
+        else _dtype(dtype.decode("latin-1") if isinstance(dtype, bytes) else dtype)
+    )
+    _array_bytes(shape, dt)
+    return np.ndarray.__new__(np.ndarray, shape, dt)
 
 
 def _scalar(dtype: Any, data: Any = None) -> Any:
@@ -127,33 +263,99 @@ def _scalar(dtype: Any, data: Any = None) -> Any:
 
 
 def _frombuffer(buf: Any, dtype: Any, shape: Any, order: str) -> np.ndarray:
-    dt = np.dtype(dtype)
+    dt = dtype if isinstance(dtype, np.dtype) else _dtype(dtype)
     if dt.hasobject:
         raise UnsafePickleError("numpy _frombuffer with an object dtype is refused")
     if order not in ("C", "F"):
-        raise UnsafePickleError(f"numpy _frombuffer order must be 'C' or 'F', got {order!r}")
+        raise UnsafePickleError(f"numpy _frombuffer order must be 'C' or 'F', got {brief(order)}")
+    if not isinstance(buf, bytes | bytearray | memoryview):
+        # bytes(10**10) from an integer would allocate the bytes here.
+        raise UnsafePickleError(f"numpy _frombuffer needs a bytes buffer, got {type(buf).__name__}")
+    if _array_bytes(tuple(shape) if isinstance(shape, list) else shape, dt) != len(buf) and dt.itemsize:
+        raise UnsafePickleError(
+            f"numpy _frombuffer: {len(buf)} bytes do not fill shape {brief(shape)} of {dt}"
+        )
     flat = np.frombuffer(bytes(buf), dtype=dt)
     return flat.reshape(tuple(shape), order=order).copy()  # type: ignore[call-overload]
 
 
 def _dtype(obj: Any, align: bool = False, copy: bool = False) -> np.dtype:
-    if not isinstance(obj, str):
-        raise UnsafePickleError(f"numpy.dtype may only be built from a type string, got {obj!r}")
-    return np.dtype(obj, align=bool(align), copy=bool(copy))
+    if not isinstance(obj, str) or len(obj) > 200:
+        raise UnsafePickleError(f"numpy.dtype may only be built from a short type string, got {brief(obj)}")
+    try:
+        # Always a copy: a pickle's BUILD then sets the state of its own dtype, never of numpy's
+        # shared float64 (which copy=False would hand out).
+        dt = np.dtype(obj, align=bool(align), copy=True)
+    except (TypeError, ValueError) as e:
+        raise UnsafePickleError(f"numpy.dtype({brief(obj)}) is not a dtype: {str(e)[:100]}") from None
+    if dt.itemsize > LIMITS.max_bytes:
+        raise _too_big("a dtype of bytes", dt.itemsize, LIMITS.max_bytes)
+    return dt
 
 
-def _codecs_encode(text: str, encoding: str = "utf-8") -> bytes:
+_TEXT_CODECS = ("latin1", "latin-1", "utf-8", "utf8", "ascii")
+
+
+def _codecs_encode(text: Any, encoding: Any = "utf-8") -> bytes:
     # Protocol-2 pickles store bytes as _codecs.encode(str, 'latin1').
-    if not isinstance(text, str) or encoding not in ("latin1", "latin-1", "utf-8", "utf8", "ascii"):
-        raise UnsafePickleError(f"_codecs.encode is allowed only for text codecs, got {encoding!r}")
+    if not isinstance(text, str) or encoding not in _TEXT_CODECS:
+        raise UnsafePickleError(f"_codecs.encode is allowed only for text codecs, got {brief(encoding)}")
     return text.encode(encoding)
 
 
 def _reconstructor(cls: Any, base: Any, state: Any) -> Any:
     # Protocol 0/1 pickles build plain objects with copyreg._reconstructor(cls, object, None).
-    if base is not object or state is not None or cls not in STAND_INS.values():
-        raise UnsafePickleError(f"copyreg._reconstructor is allowed only for RLBench records, got {cls!r}")
+    if base is not _OBJECT or state is not None or cls not in STAND_INS.values():
+        raise UnsafePickleError(
+            f"copyreg._reconstructor is allowed only for RLBench records, got {brief(cls)}"
+        )
     return cls.__new__(cls)
+
+
+def _sized(what: str, make: Callable[..., Any]) -> Callable[..., Any]:
+    """``make(*args)`` with at most one sized argument of at most LIMITS.max_items items."""
+
+    def call(*args: Any) -> Any:
+        if len(args) > 1:
+            raise UnsafePickleError(f"{what} takes at most one argument, got {len(args)}")
+        if args:
+            _check_len(what, args[0])
+        return make(*args)
+
+    return call
+
+
+def _bytearray(*args: Any) -> bytearray:
+    # bytearray(b"..") or bytearray("..", "latin-1"); never bytearray(n), which allocates n bytes.
+    if not args:
+        return bytearray()
+    data = args[0]
+    if not isinstance(data, bytes | str):
+        raise UnsafePickleError(f"bytearray may only copy bytes or text, got {type(data).__name__}")
+    if len(args) > 2 or (isinstance(data, str) and (len(args) != 2 or args[1] not in _TEXT_CODECS)):
+        raise UnsafePickleError("bytearray from text needs one text codec argument (latin-1)")
+    _check_len("a bytearray", data, LIMITS.max_bytes)
+    return bytearray(*args)
+
+
+def _range(*args: Any) -> range:
+    r = range(*args)
+    _check_len("a range", r)
+    return r
+
+
+def _numpy_scalar_type(t: type) -> Callable[..., Any]:
+    def call(*args: Any) -> Any:
+        # np.float64(x) of a list would build an array of any size; scalars only.
+        if len(args) > 1 or not all(
+            isinstance(a, int | float | bool | str | bytes | np.generic) for a in args
+        ):
+            raise UnsafePickleError(f"numpy.{t.__name__} may only convert one scalar")
+        if args and isinstance(args[0], str | bytes) and len(args[0]) > 100:
+            raise UnsafePickleError(f"numpy.{t.__name__} of a {len(args[0])}-character text is refused")
+        return t(*args)
+
+    return call
 
 
 _NUMPY_GLOBALS: dict[str, Any] = {
@@ -161,29 +363,62 @@ _NUMPY_GLOBALS: dict[str, Any] = {
     "multiarray.scalar": _scalar,
     "numeric._frombuffer": _frombuffer,
 }
-_ALLOWED: dict[tuple[str, str], Any] = {
-    ("numpy", "ndarray"): np.ndarray,
+_PLAIN: dict[tuple[str, str], Any] = {
     ("numpy", "dtype"): _dtype,
     ("_codecs", "encode"): _codecs_encode,
     ("copyreg", "_reconstructor"): _reconstructor,
-    ("builtins", "object"): object,  # only as copyreg._reconstructor's base
-    ("builtins", "set"): set,
-    ("builtins", "frozenset"): frozenset,
+    ("builtins", "set"): _sized("a set", set),
+    ("builtins", "frozenset"): _sized("a frozenset", frozenset),
     ("builtins", "complex"): complex,
-    ("builtins", "bytearray"): bytearray,
+    ("builtins", "bytearray"): _bytearray,
     ("builtins", "slice"): slice,
-    ("builtins", "range"): range,
-    ("collections", "OrderedDict"): OrderedDict,
+    ("builtins", "range"): _range,
+    ("collections", "OrderedDict"): _sized("an OrderedDict", OrderedDict),
 }
 for _prefix in ("numpy.core", "numpy._core"):
     for _dotted, _fn in _NUMPY_GLOBALS.items():
         _mod, _name = _dotted.split(".")
-        _ALLOWED[(f"{_prefix}.{_mod}", _name)] = _fn
+        _PLAIN[(f"{_prefix}.{_mod}", _name)] = _fn
 # numpy scalar types appear as globals in some pickles (e.g. numpy.float64 in dtype reprs).
 for _t in ("bool_", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64"):
-    _ALLOWED[("numpy", _t)] = getattr(np, _t)
+    _PLAIN[("numpy", _t)] = _numpy_scalar_type(getattr(np, _t))
 for _t in ("float16", "float32", "float64"):
-    _ALLOWED[("numpy", _t)] = getattr(np, _t)
+    _PLAIN[("numpy", _t)] = _numpy_scalar_type(getattr(np, _t))
+
+# What find_class hands out: frozen wrappers and tokens only, never a mutable function.
+_ALLOWED: dict[tuple[str, str], Any] = {
+    ("numpy", "ndarray"): _NDARRAY,
+    ("builtins", "object"): _OBJECT,  # only as copyreg._reconstructor's base
+    **{k: _Checked(fn, f"{k[0]}.{k[1]}") for k, fn in _PLAIN.items()},
+}
+del _PLAIN
+
+
+# -- a scan before loading ---------------------------------------------------------------------
+_MEMO_OPS = {"PUT", "BINPUT", "LONG_BINPUT", "GET", "BINGET", "LONG_BINGET"}
+_SIZED_ARGS = {
+    "BINBYTES", "SHORT_BINBYTES", "BINBYTES8", "BYTEARRAY8", "BINUNICODE", "SHORT_BINUNICODE",
+    "BINUNICODE8", "UNICODE", "STRING", "BINSTRING", "SHORT_BINSTRING",
+}  # fmt: skip
+
+
+def check_pickle_ops(data: bytes, limits: PickleLimits = LIMITS) -> None:
+    """Refuse a pickle whose opcodes ask for more than ``limits`` (before the C unpickler, which
+    would allocate a memo up to any index it is given). Linear in the file's size."""
+    if len(data) > limits.max_file_bytes:
+        raise _too_big("a pickle file of bytes", len(data), limits.max_file_bytes)
+    try:
+        for op, arg, _pos in pickletools.genops(data):
+            if op.name in _MEMO_OPS and isinstance(arg, int) and not 0 <= arg <= limits.max_memo:
+                raise _too_big("a memo index", arg, limits.max_memo)
+            if op.name in _SIZED_ARGS and arg is not None and len(arg) > limits.max_bytes:
+                raise _too_big("an object of bytes", len(arg), limits.max_bytes)
+            if op.name == "STOP":
+                return
+    except UnsafePickleError:
+        raise
+    except Exception as e:  # truncated or garbled opcodes
+        raise RLBenchImportError(f"not a readable pickle ({type(e).__name__}: {str(e)[:120]})") from None
 
 
 _PY2_MODULES = {"copy_reg": "copyreg", "__builtin__": "builtins"}
@@ -193,6 +428,9 @@ def allowed_globals() -> list[str]:
     """Every ``module.name`` the restricted unpickler resolves (for error messages and docs)."""
     names = [f"{m}.{n}" for m, n in _ALLOWED] + [f"{m}.{n}" for m, n in STAND_INS]
     return sorted(names)
+
+
+_ALLOWED_TEXT = ", ".join(allowed_globals())
 
 
 class RestrictedUnpickler(pickle.Unpickler):
@@ -206,24 +444,37 @@ class RestrictedUnpickler(pickle.Unpickler):
         if key in _ALLOWED:
             return _ALLOWED[key]
         raise UnsafePickleError(
-            f"refused to load global {module}.{name}: only RLBench records and numpy data are allowed "
-            f"(allowed: {', '.join(allowed_globals())}). A pickle can run code; this file may be "
+            f"refused to load global {str(module)[:80]}.{str(name)[:80]}: only RLBench records and numpy "
+            f"data are allowed (allowed: {_ALLOWED_TEXT}). A pickle can run code; this file may be "
             "malicious or not an RLBench file."
         )
 
     def persistent_load(self, pid: Any) -> Any:
-        raise UnsafePickleError(f"refused persistent id {pid!r}: RLBench pickles use none")
+        raise UnsafePickleError(f"refused persistent id {brief(pid)}: RLBench pickles use none")
 
 
-def safe_loads(data: bytes) -> Any:
-    """Unpickle ``data`` with :class:`RestrictedUnpickler`."""
-    return RestrictedUnpickler(io.BytesIO(data)).load()
+def safe_loads(data: bytes, limits: PickleLimits = LIMITS) -> Any:
+    """Unpickle ``data`` with :class:`RestrictedUnpickler`, after :func:`check_pickle_ops`."""
+    check_pickle_ops(data, limits)
+    try:
+        return RestrictedUnpickler(io.BytesIO(data)).load()
+    except RLBenchImportError:
+        raise
+    except MemoryError:
+        raise  # the import's child process reports it against its memory limit
+    except RecursionError:
+        raise RLBenchImportError("not a readable pickle: nested too deeply") from None
+    except Exception as e:  # malformed opcodes raise anything from EOFError to TypeError
+        raise RLBenchImportError(f"not a readable pickle ({type(e).__name__}: {str(e)[:160]})") from None
 
 
-def safe_load(path: str | Path) -> Any:
-    """Unpickle the file at ``path`` with :class:`RestrictedUnpickler`."""
-    with open(path, "rb") as f:
-        return RestrictedUnpickler(f).load()
+def safe_load(path: str | Path, limits: PickleLimits = LIMITS) -> Any:
+    """Unpickle the file at ``path`` with :class:`RestrictedUnpickler` (see :func:`safe_loads`)."""
+    path = Path(path)
+    size = path.stat().st_size
+    if size > limits.max_file_bytes:
+        raise _too_big(f"{path} of bytes", size, limits.max_file_bytes)
+    return safe_loads(path.read_bytes(), limits)
 
 
 # -- writing RLBench-format pickles (fixtures, exports) ---------------------------------------

@@ -2,9 +2,12 @@
 
 A constraint is used three ways, all from one grammar (:mod:`dr_core.llm.grammar`):
 
-- local backends mask the logits while decoding (:class:`GrammarLogitsProcessor`), so every
-  reply is in the grammar;
-- remote backends send :attr:`GrammarConstraint.regex` as vLLM guided decoding;
+- local backends mask the logits while decoding (:class:`GrammarLogitsProcessor`, or
+  xgrammar on the same grammar's GBNF: :func:`grammar_processor`), so every reply is in the
+  grammar;
+- remote backends send the grammar in the form the server reads: a JSON schema
+  (:meth:`GrammarConstraint.json_schema`, from the same parts, :mod:`dr_core.llm.schema`), the
+  GBNF (:attr:`GrammarConstraint.gbnf`) or the regex (:attr:`GrammarConstraint.regex`);
 - every backend validates the reply with :meth:`GrammarConstraint.validate`, which parses it and
   raises :class:`ConstraintViolation` with a message that says what is valid (the text fed back
   to the model on a retry).
@@ -14,8 +17,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
+import threading
 import weakref
+from collections import OrderedDict
 from collections.abc import Collection, Sequence
 from functools import cached_property
 from typing import Any, Protocol, runtime_checkable
@@ -23,7 +29,15 @@ from typing import Any, Protocol, runtime_checkable
 from dr_core.actions import ActionCodec
 from dr_core.exceptions import SkillLabelError
 from dr_core.llm.exceptions import ConstraintViolation, LLMConfigError
-from dr_core.llm.grammar import Automaton, Node, Rep, alt, int_range, opt, seq, to_regex
+from dr_core.llm.grammar import Automaton, Node, Rep, alt, int_range, opt, seq, to_gbnf, to_regex
+from dr_core.llm.schema import (
+    action_list_schema,
+    json_array_form,
+    json_string_form,
+    json_tuple_form,
+    string_list_schema,
+    string_schema,
+)
 from dr_core.skills import SkillLabel, Vocabulary, default_vocabulary, parse_plan
 
 _SEP = seq(",", opt(" "))  # ", " or "," between items
@@ -51,6 +65,11 @@ class OutputConstraint(Protocol):
     def feedback(self, error: str) -> str: ...
 
 
+_AUTOMATA: OrderedDict[str, Automaton] = OrderedDict()  # by constraint key, least recently used first
+_AUTOMATA_LOCK = threading.Lock()
+_MAX_AUTOMATA = 64
+
+
 class GrammarConstraint:
     """Base: a grammar, its regex and automaton, and a parser that explains failures."""
 
@@ -66,15 +85,56 @@ class GrammarConstraint:
         return to_regex(self.grammar())
 
     @cached_property
+    def gbnf(self) -> str:
+        """The whole-reply GBNF (llama.cpp server's ``grammar`` field; xgrammar locally)."""
+        return to_gbnf(self.grammar())
+
+    def json_schema(self) -> dict[str, Any]:
+        """The JSON schema of the reply's JSON form (a server's ``response_format``)."""
+        raise NotImplementedError
+
+    def json_grammar(self) -> Node:
+        """The grammar of the JSON form's text (what a server that honours the schema writes)."""
+        raise NotImplementedError
+
+    @cached_property
     def key(self) -> str:
         return f"{self.name}:{hashlib.sha256(self.regex.encode()).hexdigest()[:16]}"
 
     def automaton(self) -> Automaton:
-        """The character automaton; built once per constraint object."""
+        """The character automaton; built once per grammar (shared by equal constraints: a
+        predictor makes a new constraint per query, and the automaton's lazily built states and
+        the token masks cached on it are what make decoding fast)."""
         a = self.__dict__.get("_automaton")
         if a is None:
-            a = self.__dict__["_automaton"] = Automaton(self.grammar())
+            with _AUTOMATA_LOCK:
+                a = _AUTOMATA.get(self.key)
+                if a is None:
+                    a = _AUTOMATA[self.key] = Automaton(self.grammar())
+                    while len(_AUTOMATA) > _MAX_AUTOMATA:
+                        _AUTOMATA.popitem(last=False)
+                else:
+                    _AUTOMATA.move_to_end(self.key)
+            self.__dict__["_automaton"] = a
         return a
+
+    def json_automaton(self) -> Automaton:
+        a = self.__dict__.get("_json_automaton")
+        if a is None:
+            a = self.__dict__["_json_automaton"] = Automaton(self.json_grammar())
+        return a
+
+    def complies(self, text: str, *, partial: bool = False) -> bool:
+        """Whether ``text`` is exactly a reply of the grammar, in its plain or its JSON form:
+        what a server that enforces the constraint writes (no prose, no code fence, unlike the
+        lenient :meth:`validate`). ``partial``: a reply cut off by the token limit or a stop
+        string counts when it is the start of one."""
+        s = text.strip()
+        for a in (self.automaton(), self.json_automaton()):
+            st = a.walk(a.start, s)
+            if a.is_accepting(st) or (partial and st != a.DEAD):
+                return True
+        return False
 
     def validate(self, text: str) -> Any:
         raise NotImplementedError
@@ -137,6 +197,13 @@ class ActionListConstraint(GrammarConstraint):
         action = seq("[", ints[0], *[p for i in ints[1:] for p in (_SEP, i)], "]")
         more = Rep(seq(_SEP, action), self.min_actions - 1, self.max_actions - 1)
         return seq("[", action, more, "]")
+
+    def json_schema(self) -> dict[str, Any]:
+        return action_list_schema(self.upper, self.min_actions, self.max_actions)
+
+    def json_grammar(self) -> Node:
+        action = json_tuple_form([int_range(u) for u in self.upper])
+        return json_array_form(action, self.min_actions, self.max_actions)
 
     def validate(self, text: str) -> tuple[tuple[int, ...], ...]:
         """Parse the reply into 7-int tuples; raise ConstraintViolation naming the problem."""
@@ -252,12 +319,26 @@ class SkillPlanConstraint(GrammarConstraint):
         label = _label_grammar(self.vocabulary, self.objects)
         return seq(label, Rep(seq(_SEP, label), self.min_steps - 1, self.max_steps - 1))
 
+    def json_schema(self) -> dict[str, Any]:
+        """An array of label strings, each matching the label grammar."""
+        label = _label_grammar(self.vocabulary, self.objects)
+        return string_list_schema(label, self.min_steps, self.max_steps)
+
+    def json_grammar(self) -> Node:
+        label = json_string_form(_label_grammar(self.vocabulary, self.objects))
+        return json_array_form(label, self.min_steps, self.max_steps)
+
     def validate(self, text: str) -> tuple[SkillLabel, ...]:
-        """Parse the plan; every object must be a scene object."""
+        """Parse the plan (``Reach[cup], Grasp[cup]`` or its JSON form ``["Reach[cup]",
+        "Grasp[cup]"]``); every object must be a scene object."""
         s = _strip(text)
         s = re.sub(r"^(plan|skills?|answer)\s*:\s*", "", s, flags=re.I)
+        items = _json_strings(s) if s.startswith("[") else None
         try:
-            labels = parse_plan(s, self.vocabulary)
+            if items is None:
+                labels = parse_plan(s, self.vocabulary)
+            else:
+                labels = [SkillLabel.parse(x.strip(), self.vocabulary) for x in items]
         except SkillLabelError as e:
             raise ConstraintViolation(str(e)) from None
         if not self.min_steps <= len(labels) <= self.max_steps:
@@ -299,8 +380,21 @@ class SkillLabelConstraint(GrammarConstraint):
     def grammar(self) -> Node:
         return _label_grammar(self.vocabulary, self.objects)
 
+    def json_schema(self) -> dict[str, Any]:
+        return string_schema(self.grammar())
+
+    def json_grammar(self) -> Node:
+        return json_string_form(self.grammar())
+
     def validate(self, text: str) -> SkillLabel:
         s = _strip(text).rstrip(".")
+        if s.startswith('"'):  # the JSON form: one string
+            try:
+                v = json.loads(s)
+            except json.JSONDecodeError:
+                v = None
+            if isinstance(v, str):
+                s = v.strip()
         try:
             return self._parse(s)
         except ConstraintViolation as strict_error:
@@ -333,6 +427,17 @@ class SkillLabelConstraint(GrammarConstraint):
                 f"scene objects: {', '.join(self.objects)}"
             )
         return label
+
+
+def _json_strings(s: str) -> list[str] | None:
+    """The items of a JSON array of strings, or None when ``s`` is not one."""
+    try:
+        v = json.loads(s)
+    except json.JSONDecodeError:
+        return None
+    if isinstance(v, list) and v and all(isinstance(x, str) for x in v):
+        return v
+    return None
 
 
 def _short(text: str, n: int = 160) -> str:
@@ -421,6 +526,24 @@ def token_index(tokenizer: Any) -> TokenIndex:
     return idx
 
 
+# automaton -> {(id(index), eos): (index, successors, allowed)}; the index is kept to detect id reuse.
+_STEP_TABLES: weakref.WeakKeyDictionary[
+    Automaton, dict[tuple[int, tuple[int, ...]], tuple[Any, dict, dict]]
+] = weakref.WeakKeyDictionary()
+
+
+def _step_tables(automaton: Automaton, index: TokenIndex, eos: tuple[int, ...]) -> tuple[dict, dict]:
+    """The (successors, allowed ids) tables of an automaton under a token index. Keyed by the
+    index's id while the index lives (an index is kept as long as its tokenizer)."""
+    with _AUTOMATA_LOCK:
+        per = _STEP_TABLES.setdefault(automaton, {})
+        key = (id(index), eos)
+        entry = per.get(key)
+        if entry is None or entry[0] is not index:
+            entry = per[key] = (index, {}, {})
+        return entry[1], entry[2]
+
+
 class GrammarLogitsProcessor:
     """A transformers ``LogitsProcessor`` that only lets grammar-continuing tokens through.
 
@@ -451,8 +574,9 @@ class GrammarLogitsProcessor:
             raise LLMConfigError("constrained decoding needs the model's end-of-sequence token id")
         self.prompt_len = prompt_len
         self.max_new_tokens = max_new_tokens
-        self._next: dict[int, list[tuple[int, int]]] = {}  # state -> [(token, state after it)]
-        self._allowed: dict[int, list[int]] = {}
+        # Per automaton and token index, shared by every processor of the same grammar and
+        # tokenizer: a state's successors are found once (a trie walk), not once per request.
+        self._next, self._allowed = _step_tables(self.automaton, self.index, tuple(self.eos))
         self._rows: dict[int, tuple[int, int]] = {}  # row -> (tokens consumed, state)
         self._masks: dict[tuple[Any, ...], Any] = {}
 
@@ -547,3 +671,51 @@ class NumpyGrammarProcessor(GrammarLogitsProcessor):
             mask[[i for i in self.allowed(st, budget) if i < scores.shape[-1]]] = 0.0
             self._masks[key] = mask
         return scores + mask
+
+
+# -- choosing the local grammar engine -----------------------------------------------------------
+
+GRAMMAR_ENGINES = ("masks", "xgrammar")
+GRAMMAR_ENGINE_ENV = "DR_GRAMMAR_ENGINE"
+# The hand-written masks stay the default: benchmarks/bench_constraints.py measures them at
+# least as fast as xgrammar on the embedded model, and they are budget-aware.
+DEFAULT_GRAMMAR_ENGINE = "masks"
+
+
+def grammar_engine(engine: str | None = None) -> str:
+    """The local grammar engine: ``engine``, else ``DR_GRAMMAR_ENGINE``, else the default."""
+    e = (engine or os.environ.get(GRAMMAR_ENGINE_ENV) or DEFAULT_GRAMMAR_ENGINE).strip().lower()
+    if e not in GRAMMAR_ENGINES:
+        raise LLMConfigError(
+            f"unknown grammar engine {e!r} (from {'the argument' if engine else GRAMMAR_ENGINE_ENV}); "
+            f"valid: {', '.join(GRAMMAR_ENGINES)}"
+        )
+    return e
+
+
+def grammar_processor(
+    constraint: OutputConstraint,
+    tokenizer: Any,
+    eos_token_ids: Sequence[int],
+    prompt_len: int,
+    max_new_tokens: int | None = None,
+    *,
+    scores: str = "torch",
+    engine: str | None = None,
+) -> Any:
+    """The logits processor that holds local decoding to ``constraint``.
+
+    ``scores``: ``"torch"`` for transformers (a ``LogitsProcessor``), ``"numpy"`` for
+    llama-cpp-python. ``engine``: ``"masks"`` (:class:`GrammarLogitsProcessor` /
+    :class:`NumpyGrammarProcessor`) or ``"xgrammar"`` (:mod:`dr_core.llm.xgrammar_masks`, on the
+    constraint's GBNF), default from ``DR_GRAMMAR_ENGINE``.
+    """
+    if scores not in ("torch", "numpy"):
+        raise LLMConfigError(f"scores must be 'torch' or 'numpy', got {scores!r}")
+    if grammar_engine(engine) == "xgrammar":
+        from dr_core.llm.xgrammar_masks import XGrammarLogitsProcessor, XGrammarNumpyProcessor
+
+        cls: Any = XGrammarNumpyProcessor if scores == "numpy" else XGrammarLogitsProcessor
+    else:
+        cls = NumpyGrammarProcessor if scores == "numpy" else GrammarLogitsProcessor
+    return cls(constraint, tokenizer, eos_token_ids, prompt_len, max_new_tokens=max_new_tokens)

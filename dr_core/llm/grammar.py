@@ -1,4 +1,5 @@
-"""A small regular grammar: one description gives the vLLM guided-decoding regex and the
+"""A small regular grammar: one description gives the vLLM guided-decoding regex, the
+JSON-schema ``pattern`` of a string, the GBNF of llama.cpp's server and of xgrammar, and the
 character automaton that the local logits processor walks.
 
 Nodes are characters-from-a-set, sequences, alternatives and bounded repeats; that is all the
@@ -89,25 +90,34 @@ def int_range(hi: int) -> Node:
 # -- regex --------------------------------------------------------------------------------------
 
 
-def to_regex(node: Node) -> str:
-    """A Python/``re``-compatible regex for ``node`` (also what vLLM's guided regex takes)."""
+def to_regex(node: Node, *, group: str = "(?:") -> str:
+    """A Python/``re``-compatible regex for ``node`` (also what vLLM's guided regex takes).
+
+    ``group`` opens a group: non-capturing by default; :func:`to_json_pattern` uses plain ``(``,
+    the only form every JSON-schema-to-grammar converter reads (llama.cpp's refuses ``(?:``).
+    """
     if isinstance(node, Chars):
         return _class_regex(node.chars)
     if isinstance(node, Seq):
-        return "".join(_group(p) if isinstance(p, Alt) else to_regex(p) for p in node.parts)
+        return "".join(
+            f"{group}{to_regex(p, group=group)})" if isinstance(p, Alt) else to_regex(p, group=group)
+            for p in node.parts
+        )
     if isinstance(node, Alt):
-        return "|".join(to_regex(o) for o in node.options)
-    inner = to_regex(node.node)
+        return "|".join(to_regex(o, group=group) for o in node.options)
+    inner = to_regex(node.node, group=group)
     if not (isinstance(node.node, Chars) or (isinstance(node.node, Seq) and len(node.node.parts) == 1)):
-        inner = f"(?:{inner})"
+        inner = f"{group}{inner})"
     if (node.min, node.max) == (0, 1):
         return inner + "?"
     bounds = f"{node.min}" if node.min == node.max else f"{node.min},{node.max}"
     return inner + "{" + bounds + "}"
 
 
-def _group(node: Node) -> str:
-    return f"(?:{to_regex(node)})"
+def to_json_pattern(node: Node) -> str:
+    """The anchored regex of a JSON-schema ``pattern`` (ECMA-262 reads it the same)."""
+    body = to_regex(node, group="(")
+    return f"^({body})$" if isinstance(node, Alt) else f"^{body}$"  # ^a|b$ would anchor a and b alone
 
 
 def _class_regex(chars: frozenset[str]) -> str:
@@ -268,3 +278,73 @@ class Automaton:
 
     def matches(self, text: str) -> bool:
         return self.is_accepting(self.walk(self.start, text))
+
+
+# -- GBNF ---------------------------------------------------------------------------------------
+
+
+def to_gbnf(node: Node) -> str:
+    """The same grammar in GBNF, as one ``root`` rule: the ``grammar`` field of llama.cpp's
+    server, and the EBNF that xgrammar compiles for local decoding."""
+    return f"root ::= {_gbnf(node)}\n"
+
+
+def _gbnf(node: Node) -> str:
+    if isinstance(node, Chars):
+        return _gbnf_class(node.chars)
+    if isinstance(node, Seq):
+        # Runs of single characters become one quoted literal, which GBNF reads fastest.
+        out: list[str] = []
+        run = ""
+        for p in _flat(node):
+            if isinstance(p, Chars) and len(p.chars) == 1:
+                run += next(iter(p.chars))
+                continue
+            if run:
+                out.append(_gbnf_literal(run))
+                run = ""
+            out.append(f"({_gbnf(p)})" if isinstance(p, Alt) else _gbnf(p))
+        if run:
+            out.append(_gbnf_literal(run))
+        return " ".join(out) if out else '""'
+    if isinstance(node, Alt):
+        return " | ".join(_gbnf(o) for o in node.options)
+    inner = f"({_gbnf(node.node)})"
+    if (node.min, node.max) == (0, 1):
+        return inner + "?"
+    bounds = f"{node.min}" if node.min == node.max else f"{node.min},{node.max}"
+    return inner + "{" + bounds + "}"
+
+
+def _flat(node: Seq) -> list[Node]:
+    out: list[Node] = []
+    for p in node.parts:
+        out.extend(_flat(p) if isinstance(p, Seq) else [p])
+    return out
+
+
+_GBNF_ESCAPES = {'"': '\\"', "\\": "\\\\", "\n": "\\n", "\r": "\\r", "\t": "\\t"}
+
+
+def _gbnf_literal(text: str) -> str:
+    return '"' + "".join(_GBNF_ESCAPES.get(c, c) for c in text) + '"'
+
+
+def _gbnf_class(chars: frozenset[str]) -> str:
+    if len(chars) == 1:
+        return _gbnf_literal(next(iter(chars)))
+    cs, out, i = sorted(chars), [], 0
+    while i < len(cs):  # runs of three or more consecutive characters become a range: [0-9]
+        j = i
+        while j + 1 < len(cs) and ord(cs[j + 1]) == ord(cs[j]) + 1:
+            j += 1
+        if j - i >= 2:
+            out.append(f"{_gbnf_class_char(cs[i])}-{_gbnf_class_char(cs[j])}")
+        else:
+            out.extend(_gbnf_class_char(c) for c in cs[i : j + 1])
+        i = j + 1
+    return "[" + "".join(out) + "]"
+
+
+def _gbnf_class_char(c: str) -> str:
+    return "\\" + c if c in "\\]^-[" else _GBNF_ESCAPES.get(c, c)

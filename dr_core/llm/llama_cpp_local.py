@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from dr_core.llm.base import BaseClient, ChatMessage, Completion, GenerationSettings
-from dr_core.llm.constraints import NumpyGrammarProcessor, OutputConstraint
+from dr_core.llm.constraints import OutputConstraint, grammar_processor
 from dr_core.llm.exceptions import BackendUnavailableError, LLMConfigError, LLMError
 
 INSTALL_HINT = "pip install llama-cpp-python (it compiles llama.cpp: a C++ compiler and ~5 minutes)"
@@ -330,12 +330,13 @@ class LlamaCppClient(BaseClient):
             if constraint is not None:
                 procs = llama_cpp.LogitsProcessorList(
                     [
-                        NumpyGrammarProcessor(
+                        grammar_processor(  # the masks, or xgrammar with DR_GRAMMAR_ENGINE
                             constraint,
                             loaded.vocab,
                             [llm.token_eos()],
                             prompt_len=len(tokens),
                             max_new_tokens=settings.max_new_tokens,
+                            scores="numpy",
                         )
                     ]
                 )

@@ -4,17 +4,33 @@ Standard library HTTP only (urllib): no SDK to install. Settings come from argum
 environment: ``DR_LLM_BASE_URL`` (e.g. ``http://127.0.0.1:8000/v1``), ``DR_LLM_MODEL``,
 ``DR_LLM_API_KEY``.
 
-Grammar enforcement for a constrained request (``guided``):
+Grammar enforcement for a constrained request (``guided``), every form built from the
+constraint's one grammar (:mod:`dr_core.llm.constraints`):
 
+- ``"json_schema"``: the standard structured output, ``response_format`` ``{"type":
+  "json_schema", "json_schema": {"name", "schema", "strict"}}`` (vLLM, SGLang, llama.cpp's
+  ``llama-server``, Ollama, LM Studio; OpenAI's own API wants an object at the root and refuses
+  it). The reply is JSON: ``[[...7 ints], ...]`` for actions (the same text the action parser
+  reads) and ``["Reach[cup]", ...]`` for plans;
+- ``"grammar"``: llama.cpp's ``grammar`` field with the GBNF (``llama-server`` and
+  llama-cpp-python's ``python -m llama_cpp.server``, which refuses ``json_schema``). It comes
+  before ``json_object``: it is the grammar itself rather than a conversion of the schema, and
+  llama-cpp-python's server decodes it faster;
+- ``"json_object"``: ``{"type": "json_object", "schema": ...}``, the older llama.cpp form of a
+  schema;
 - ``"structured_outputs"``: vLLM >= 0.12, ``{"structured_outputs": {"regex": ...}}``;
 - ``"guided_regex"``: older vLLM, ``{"guided_regex": ...}``;
 - ``"off"``: send nothing extra;
-- ``"auto"`` (default): try structured_outputs, and when the server rejects the request (HTTP
-  400/422) fall back to guided_regex, then to off; the mode that worked is kept.
+- ``"auto"`` (default): try them in that order. A mode is passed over when the server rejects
+  the request (HTTP 400/422/500) or ignores it: a server that accepts unknown fields silently
+  answers free text, so a reply that is not exactly in the grammar (plain or JSON form; a reply
+  cut off by the token limit counts when it is the start of one) means "not honoured". The mode
+  that worked is kept per server, model and kind of constraint (:func:`detected_mode`), for
+  every client of that server in the process, and named in ``Completion.guided``.
 
 Whatever the mode, the reply is validated and a bad one is retried with the error fed back
-(bounded by ``max_attempts``), so a server that silently ignores the guided fields still gives
-valid replies or a clear :class:`~dr_core.llm.exceptions.ConstraintFailedError`.
+(bounded by ``max_attempts``), so a server that honours none of the forms still gives valid
+replies or a clear :class:`~dr_core.llm.exceptions.ConstraintFailedError`.
 """
 
 from __future__ import annotations
@@ -23,6 +39,7 @@ import base64
 import json
 import os
 import socket
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -36,18 +53,63 @@ from dr_core.llm.exceptions import LLMConfigError, LLMConnectionError, LLMServer
 ENV_BASE_URL = "DR_LLM_BASE_URL"
 ENV_MODEL = "DR_LLM_MODEL"
 ENV_API_KEY = "DR_LLM_API_KEY"
-GUIDED_MODES = ("auto", "structured_outputs", "guided_regex", "off")
+# The order "auto" tries: the standard form first, each server's own after it.
+AUTO_ORDER = ("json_schema", "grammar", "json_object", "structured_outputs", "guided_regex", "off")
+GUIDED_MODES = ("auto", *AUTO_ORDER)
 _RETRY_STATUS = (429, 500, 502, 503, 504)
-_REJECT_STATUS = (400, 422)
+# A server without (this form of) guided decoding answers 400/422; llama-cpp-python's server
+# answers 500 to a request its model refuses (``response_format`` of type json_schema).
+_REJECT_STATUS = (400, 422, 500)
+
+_DETECTED: dict[tuple[str, str, str], str] = {}
+_DETECTED_LOCK = threading.Lock()
+
+
+def detected_mode(base_url: str, model: str, constraint_name: str) -> str | None:
+    """The guided mode that "auto" found to work for this server, model and constraint kind."""
+    with _DETECTED_LOCK:
+        return _DETECTED.get((base_url.rstrip("/"), model, constraint_name))
+
+
+def forget_detected() -> None:
+    """Forget every detected mode (a server was restarted with other settings)."""
+    with _DETECTED_LOCK:
+        _DETECTED.clear()
 
 
 def guided_fields(mode: str, constraint: OutputConstraint) -> dict[str, Any]:
-    """The request-body fields that ask the server for regex-guided decoding."""
+    """The request-body fields that ask the server to hold the reply to ``constraint``.
+
+    Empty for ``"off"`` and for a form the constraint cannot give (a constraint without
+    ``json_schema`` / ``gbnf``)."""
+    try:
+        if mode == "json_schema":
+            schema = {"name": constraint.name, "schema": constraint.json_schema(), "strict": True}
+            return {"response_format": {"type": "json_schema", "json_schema": schema}}
+        if mode == "json_object":
+            return {"response_format": {"type": "json_object", "schema": constraint.json_schema()}}
+        if mode == "grammar":
+            return {"grammar": constraint.gbnf}
+    except (AttributeError, NotImplementedError):
+        return {}
     if mode == "structured_outputs":
         return {"structured_outputs": {"regex": constraint.regex}}
     if mode == "guided_regex":
         return {"guided_regex": constraint.regex}
     return {}
+
+
+def honoured(constraint: OutputConstraint, text: str, finish_reason: str | None, cut: bool) -> bool:
+    """Whether a reply shows the server enforced the constraint: exactly in the grammar, or
+    the start of such a reply when it was cut off (token limit, a stop string)."""
+    complies = getattr(constraint, "complies", None)
+    if complies is None:  # a constraint without a grammar check: trust a valid reply
+        try:
+            constraint.validate(text)
+        except Exception:  # noqa: BLE001 - any failure means "not shown to be honoured"
+            return False
+        return True
+    return bool(complies(text, partial=cut or finish_reason == "length"))
 
 
 def message_payload(m: ChatMessage) -> dict[str, Any]:
@@ -103,13 +165,13 @@ class OpenAICompatClient(BaseClient):
         self.http_retries = max(0, int(http_retries))
         self.retry_backoff_s = retry_backoff_s
         self.extra_body = dict(extra_body or {})
-        self._modes = ["structured_outputs", "guided_regex", "off"] if guided == "auto" else [guided]
+        self.probes: list[tuple[str, str]] = []  # (mode, outcome) of each mode "auto" passed over
 
     def __repr__(self) -> str:
         return f"OpenAICompatClient(base_url={self.base_url!r}, model={self.model!r}, guided={self.guided!r})"
 
     # -- HTTP -------------------------------------------------------------------------------
-    def _post(self, path: str, body: Mapping[str, Any]) -> dict[str, Any]:
+    def _post(self, path: str, body: Mapping[str, Any], *, probing: bool = False) -> dict[str, Any]:
         url = f"{self.base_url}{path}"
         data = json.dumps(body).encode("utf-8")
         headers = {"Content-Type": "application/json", "Accept": "application/json"}
@@ -123,7 +185,12 @@ class OpenAICompatClient(BaseClient):
                 break
             except urllib.error.HTTPError as e:
                 text = _read_body(e)
-                if e.code in _RETRY_STATUS and attempt < self.http_retries:
+                # A probe's 500 is the server refusing a form, not an overload: no retry.
+                if (
+                    e.code in _RETRY_STATUS
+                    and attempt < self.http_retries
+                    and not (probing and e.code == 500)
+                ):
                     time.sleep(self.retry_backoff_s * 2**attempt)
                     continue
                 raise LLMServerError(
@@ -175,20 +242,44 @@ class OpenAICompatClient(BaseClient):
     ) -> Completion:
         body = self._body(messages, settings)
         t0 = time.perf_counter()
-        modes = self._modes if constraint is not None else ["off"]
+        if constraint is None:
+            return self._completion(self._post("/chat/completions", body), None, time.perf_counter() - t0)
+        key = (self.base_url, self.model, constraint.name)
+        known = detected_mode(*key) if self.guided == "auto" else self.guided
+        modes = [known] if known else list(AUTO_ORDER)
         for i, mode in enumerate(modes):
-            extra = guided_fields(mode, constraint) if constraint is not None else {}
+            extra = guided_fields(mode, constraint)
+            if mode != "off" and not extra:
+                if known is not None:
+                    raise LLMConfigError(
+                        f"guided={mode!r} needs a constraint with that form; {constraint.name} has "
+                        "none (use guided='auto')"
+                    )
+                continue  # this constraint has no such form: try the next
+            last = i + 1 == len(modes)
             try:
-                reply = self._post("/chat/completions", {**body, **extra})
+                reply = self._post(
+                    "/chat/completions", {**body, **extra}, probing=known is None and bool(extra)
+                )
             except LLMServerError as e:
                 # A server without (this form of) guided decoding rejects the field: try the next.
-                if extra and e.status in _REJECT_STATUS and i + 1 < len(modes):
+                if known is None and extra and e.status in _REJECT_STATUS and not last:
+                    self.probes.append((mode, f"rejected: HTTP {e.status} {str(e)[:160]}"))
                     continue
                 raise
-            if constraint is not None and self.guided == "auto":
-                self._modes = modes[i:]  # remember what the server accepts
-            return self._completion(reply, mode if extra else None, time.perf_counter() - t0)
-        raise AssertionError("unreachable: the last guided mode re-raises")
+            c = self._completion(reply, mode if extra else None, time.perf_counter() - t0)
+            if known is None:
+                if (
+                    extra
+                    and not last
+                    and not honoured(constraint, c.text, c.finish_reason, bool(settings.stop))
+                ):
+                    self.probes.append((mode, f"ignored: {c.text[:80]!r}"))
+                    continue
+                with _DETECTED_LOCK:
+                    _DETECTED[key] = mode
+            return c
+        raise AssertionError("unreachable: the last guided mode returns or re-raises")
 
     def _completion(self, reply: dict[str, Any], guided: str | None, latency: float) -> Completion:
         try:

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from dr_core.llm.base import BaseClient, ChatMessage, Completion, GenerationSettings
-from dr_core.llm.constraints import GrammarLogitsProcessor, OutputConstraint
+from dr_core.llm.constraints import OutputConstraint, grammar_processor
 from dr_core.llm.exceptions import BackendUnavailableError, LLMConfigError, LLMError
 
 _MODELS: dict[tuple[str, str | None, str, str], tuple[Any, Any]] = {}
@@ -216,8 +216,8 @@ class TransformersClient(BaseClient):
             procs = transformers.LogitsProcessorList()
             eos = eos_ids(lm, tok)
             if constraint is not None:
-                procs.append(
-                    GrammarLogitsProcessor(
+                procs.append(  # the hand-written masks or xgrammar: DR_GRAMMAR_ENGINE
+                    grammar_processor(
                         constraint, tok, eos, prompt_len=len(new_ids), max_new_tokens=settings.max_new_tokens
                     )
                 )

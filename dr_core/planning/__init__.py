@@ -1,5 +1,15 @@
 """The planning agent: instruction + scene state -> predicted skill sequence S_hat."""
 
 from dr_core.planning.agent import Plan, PlanningAgent, PlanningError, SceneState, system_prompt, user_prompt
+from dr_core.planning.examples import PlanExample, PlanExampleIndex
 
-__all__ = ["Plan", "PlanningAgent", "PlanningError", "SceneState", "system_prompt", "user_prompt"]
+__all__ = [
+    "Plan",
+    "PlanExample",
+    "PlanExampleIndex",
+    "PlanningAgent",
+    "PlanningError",
+    "SceneState",
+    "system_prompt",
+    "user_prompt",
+]

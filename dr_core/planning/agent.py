@@ -9,6 +9,7 @@ validate-and-retry), then parsed with :func:`dr_core.skills.parse_plan`.
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -28,6 +29,8 @@ from dr_core.llm import (
     LLMClient,
     SkillPlanConstraint,
 )
+from dr_core.planning.clauses import split_clauses
+from dr_core.planning.examples import PlanExample, PlanExampleIndex
 from dr_core.skills import SkillLabel, Vocabulary, default_vocabulary, format_plan
 
 
@@ -37,6 +40,19 @@ class PlanningError(DRError):
     def __init__(self, message: str, *, attempts: list[tuple[str, str]] | None = None):
         super().__init__(message)
         self.attempts = attempts or []
+
+
+def mention_order(objects: Collection[str], instruction: str) -> list[str]:
+    """Object names ordered by where the instruction names them (``red_block`` as "red
+    block"), unnamed ones after, by name."""
+    text = " ".join(re.findall(r"[a-z0-9]+", instruction.lower()))
+
+    def where(name: str) -> int:
+        phrase = " ".join(re.findall(r"[a-z0-9]+", name.lower()))
+        m = re.search(rf"\b{re.escape(phrase)}\b", text) if phrase else None
+        return m.start() if m else len(text) + 1
+
+    return sorted(objects, key=lambda n: (where(n), n))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -93,9 +109,11 @@ class SceneState:
             "Observation (objects, gripper_open, gripper_pose) or a Keyframe"
         )
 
-    def describe(self, codec: ActionCodec) -> str:
-        """Scene text with voxel positions, e.g. ``red_block: [52, 40, 3]``."""
-        names = sorted(self.objects)
+    def describe(self, codec: ActionCodec, instruction: str = "") -> str:
+        """Scene text with voxel positions, e.g. ``red_block: [52, 40, 3]``: the objects the
+        instruction names first, in the order it names them, then the rest by name (a small
+        model tends to take the first object listed; the named one should be it)."""
+        names = mention_order(self.objects, instruction)
         vox = codec.voxelize(np.array([self.objects[n] for n in names]))
         lines = [f"- {n}: [{', '.join(str(int(v)) for v in row)}]" for n, row in zip(names, vox, strict=True)]
         if self.movable_objects:
@@ -119,6 +137,9 @@ class Plan:
     warnings: tuple[str, ...] = ()
     latency_s: float = 0.0
     errors: tuple[str, ...] = field(default=())  # why earlier replies were rejected
+    examples: tuple[dict[str, Any], ...] = ()  # the library demos shown as examples
+    clauses: tuple[str, ...] = ()  # the instruction's clauses, each planned on its own
+    replies: tuple[str, ...] = ()  # the model's reply per clause
 
     @property
     def text(self) -> str:
@@ -142,19 +163,40 @@ class Plan:
             "warnings": list(self.warnings),
             "latency_s": self.latency_s,
             "errors": list(self.errors),
+            "examples": [dict(e) for e in self.examples],
+            "clauses": list(self.clauses),
+            "replies": list(self.replies),
+        }
+
+    def summary(self) -> dict[str, Any]:
+        """What a decision trace keeps of the plan: the reply, the examples, the errors."""
+        return {
+            "clauses": list(self.clauses),
+            "replies": list(self.replies) or [self.completion.text],
+            "examples": [e["demo_id"] for e in self.examples],
+            "latency_s": round(self.latency_s, 3),
+            "errors": list(self.errors),
+            "warnings": list(self.warnings),
         }
 
 
+# Only used without a library to draw examples from. It follows the shipped library's
+# conventions (approach in two Reach, Move then Insert before Release), so copying it leaves no
+# bigram that no demo has.
 EXAMPLE = (
     "Instruction: put the cube in the bowl\n"
     "Scene objects (voxel [ix, iy, iz]):\n- bowl: [60, 30, 1]\n- cube: [50, 40, 2]\n"
     "Gripper: open, at [50, 50, 30]\n"
-    "Plan: Reach[cube], Grasp[cube], Lift[cube], Move[cube, bowl], Release[cube]"
+    "Plan: Reach[cube], Reach[cube], Grasp[cube], Lift[cube], Move[cube, bowl], Insert[cube, bowl], "
+    "Release[cube]"
 )
 
 
-def system_prompt(vocabulary: Vocabulary, codec: ActionCodec, max_steps: int) -> str:
-    """The planner's instructions: the skill grammar, the verbs, the coordinates, an example."""
+def system_prompt(
+    vocabulary: Vocabulary, codec: ActionCodec, max_steps: int, *, with_example: bool = True
+) -> str:
+    """The planner's instructions: the skill grammar, the verbs, the coordinates (and the fixed
+    example, when the library gives none)."""
     verbs = "\n".join(f"- {v.arity_text}: {v.description}" for v in vocabulary)
     cm = float(np.mean(codec.resolution)) * 100
     return (
@@ -168,15 +210,15 @@ def system_prompt(vocabulary: Vocabulary, codec: ActionCodec, max_steps: int) ->
         "Verb[moved_object, target].\n"
         f"Positions are voxel indices [ix, iy, iz] on a {codec.voxels}-voxel grid per axis "
         f"(about {cm:.0f} cm per voxel, z up).\n"
-        f"Reply with at most {max_steps} skills separated by ', ' on one line, nothing else.\n\n"
-        f"Example:\n{EXAMPLE}"
+        f"Reply with at most {max_steps} skills separated by ', ' on one line, nothing else."
+        + (f"\n\nExample:\n{EXAMPLE}" if with_example else "")
     )
 
 
 def user_prompt(instruction: str, scene: SceneState, codec: ActionCodec) -> str:
     return (
         f"Instruction: {instruction.strip()}\n"
-        f"Scene objects (voxel [ix, iy, iz]):\n{scene.describe(codec)}\n"
+        f"Scene objects (voxel [ix, iy, iz]):\n{scene.describe(codec, instruction)}\n"
         "Plan:"
     )
 
@@ -191,6 +233,12 @@ class PlanningAgent:
         max_attempts: validate-and-retry rounds when the client itself does not enforce the
             grammar (clients built on :class:`~dr_core.llm.BaseClient` retry on their own).
         constrained: False sends no grammar (for measuring what the grammar buys).
+        movable_objects: the task's graspable objects, from the env's task registry (only
+            for the physical-sense warnings; plans over any scene object are allowed).
+        examples: the library's demos as a :class:`PlanExampleIndex`: the ``num_examples``
+            nearest to each query (by instruction and scene) are shown as earlier chat turns
+            with their labels. None: the fixed example of the system prompt.
+        split_clauses: plan a compound instruction clause by clause (with examples only).
     """
 
     def __init__(
@@ -199,21 +247,30 @@ class PlanningAgent:
         *,
         codec: ActionCodec | None = None,
         vocabulary: Vocabulary | None = None,
-        max_steps: int = 12,
+        max_steps: int = 20,
         max_attempts: int = 3,
         settings: GenerationSettings | None = None,
         constrained: bool = True,
         movable_objects: Collection[str] = (),
+        examples: PlanExampleIndex | None = None,
+        num_examples: int = 4,
+        split_clauses: bool = True,
     ):
         self.llm = llm
         self.codec = codec or ActionCodec()
         self.vocabulary = vocabulary or default_vocabulary()
         self.max_steps = max_steps
         self.max_attempts = max(1, int(max_attempts))
-        self.settings = settings or GenerationSettings(max_new_tokens=160, temperature=0.0)
+        # A label is ~8 tokens: max_steps of them must fit.
+        self.settings = settings or GenerationSettings(max_new_tokens=12 * max_steps, temperature=0.0)
         self.constrained = constrained
         self.movable_objects = tuple(sorted(movable_objects))
+        self.examples = examples if examples is not None and len(examples) else None
+        self.num_examples = int(num_examples)
+        self.split_clauses = bool(split_clauses)
         self._constraint: SkillPlanConstraint | None = None
+        self.source = "planner"
+        self.last_plan: Plan | None = None  # the latest plan, for the decision trace
 
     def constraint(self, scene: SceneState) -> SkillPlanConstraint:
         """The plan grammar over this scene's objects (kept while the object set is the same:
@@ -225,15 +282,42 @@ class PlanningAgent:
             )
         return self._constraint
 
+    def nearest_examples(self, instruction: str, scene: SceneState) -> list[PlanExample]:
+        """The library demos shown for this query (least similar first), or none."""
+        if self.examples is None:
+            return []
+        return self.examples.nearest(instruction, list(scene.objects), k=self.num_examples)
+
     def build_messages(self, instruction: str, scene: SceneState | Any) -> list[ChatMessage]:
-        """The system + user messages sent to the LLM."""
+        """The system message, one user/assistant turn per library example, the query."""
         scene = SceneState.coerce(scene, self.movable_objects)
         if not instruction or not instruction.strip():
             raise PlanningError("the planner needs a non-empty task instruction")
-        return [
-            ChatMessage(role="system", content=system_prompt(self.vocabulary, self.codec, self.max_steps)),
-            ChatMessage(role="user", content=user_prompt(instruction, scene, self.codec)),
+        examples = self.nearest_examples(instruction, scene)
+        out = [
+            ChatMessage(
+                role="system",
+                content=system_prompt(self.vocabulary, self.codec, self.max_steps, with_example=not examples),
+            )
         ]
+        for e in examples:
+            ex_scene = SceneState(
+                objects=dict(e.objects),
+                gripper_open=e.gripper_open,
+                gripper_position=e.gripper_position,
+                movable_objects=e.movable_objects,
+            )
+            out.append(ChatMessage(role="user", content=user_prompt(e.instruction, ex_scene, self.codec)))
+            out.append(ChatMessage(role="assistant", content=", ".join(e.plan)))
+        out.append(ChatMessage(role="user", content=user_prompt(instruction, scene, self.codec)))
+        return out
+
+    def clauses(self, instruction: str) -> list[str]:
+        """The clauses planned one by one (see :mod:`dr_core.planning.clauses`): a compound
+        instruction is cut only when the library gives examples to plan its parts from."""
+        if self.examples is None or not self.split_clauses:
+            return [instruction]
+        return split_clauses(instruction, self.examples.verbs)
 
     def plan(self, instruction: str, scene: SceneState | Any) -> Plan:
         """Predict S_hat from a :class:`SceneState`, an env Observation or a Keyframe.
@@ -242,7 +326,30 @@ class PlanningAgent:
         """
         t0 = time.perf_counter()
         scene = SceneState.coerce(scene, self.movable_objects)
+        if not instruction or not instruction.strip():
+            raise PlanningError("the planner needs a non-empty task instruction")
+        clauses = self.clauses(instruction)
+        if len(clauses) == 1:
+            self.last_plan = self._plan_one(instruction, scene, t0)
+            return self.last_plan
+        parts = [self._plan_one(c, scene, time.perf_counter()) for c in clauses]
+        labels = tuple(lab for p in parts for lab in p.labels)[: self.max_steps]
+        self.last_plan = Plan(
+            labels=labels,
+            messages=tuple(m for p in parts for m in p.messages),
+            completion=parts[-1].completion,
+            warnings=tuple(self.check(labels, scene)),
+            latency_s=time.perf_counter() - t0,
+            errors=tuple(e for p in parts for e in p.errors),
+            examples=tuple(e for p in parts for e in p.examples),
+            clauses=tuple(clauses),
+            replies=tuple(p.completion.text for p in parts),
+        )
+        return self.last_plan
+
+    def _plan_one(self, instruction: str, scene: SceneState, t0: float) -> Plan:
         constraint = self.constraint(scene)
+        examples = self.nearest_examples(instruction, scene) if instruction and instruction.strip() else []
         messages = self.build_messages(instruction, scene)
         msgs = list(messages)
         attempts: list[tuple[str, str]] = []
@@ -269,6 +376,9 @@ class PlanningAgent:
                 warnings=tuple(self.check(labels, scene)),
                 latency_s=time.perf_counter() - t0,
                 errors=tuple(err for _, err in attempts),
+                examples=tuple(e.to_dict() for e in examples),
+                clauses=(instruction,),
+                replies=(c.text,),
             )
         detail = "; ".join(f"attempt {i + 1}: {err}" for i, (_, err) in enumerate(attempts))
         raise PlanningError(

@@ -10,6 +10,7 @@ from dr_core.predictors.base import (
     PredictorError,
     PredictorQuery,
     SkillLibrary,
+    plan_source_label,
 )
 from dr_core.predictors.icl import ABLATIONS, ICLConfig, ICLPredictor, ablation_config
 from dr_core.predictors.recompose import Recomposer
@@ -28,4 +29,5 @@ __all__ = [
     "Recomposer",
     "SkillLibrary",
     "ablation_config",
+    "plan_source_label",
 ]

@@ -44,6 +44,28 @@ class PredictorQuery:
         return tuple(sorted(self.observation.objects))
 
 
+# How a trace, a report or the dashboard names where a plan came from. The expert's plan is
+# the scripted expert's own labels for the test episode: an oracle no real planner has.
+PLAN_SOURCE_LABELS = {
+    "expert": "oracle plan",
+    "planner": "LLM planner",
+    "given": "given plan",
+    "none": "no plan",
+}
+
+
+def plan_source_label(source: str) -> str:
+    """``oracle plan`` for the expert's labels, ``LLM planner`` for the planning agent."""
+    return PLAN_SOURCE_LABELS.get(source, source or "unknown")
+
+
+def planner_details(planner: Any) -> dict[str, Any] | None:
+    """What the trace keeps of the planner's latest plan (the planning agent's reply, its
+    library examples and clauses), or None for a fixed plan."""
+    last = getattr(planner, "last_plan", None)
+    return last.summary() if last is not None and hasattr(last, "summary") else None
+
+
 @dataclass(frozen=True, kw_only=True)
 class DecisionTrace:
     """Everything a decision was made from, JSON-ready through :meth:`to_dict`."""
@@ -62,9 +84,15 @@ class DecisionTrace:
     llm: dict[str, Any] | None = None
     notes: tuple[str, ...] = ()
     error: str = ""
+    demos_in_prompt: int | None = None  # demos really shown (ICL) or recomposed from
+    planner: dict[str, Any] | None = None  # the planning agent's reply, examples, clauses
+    rotation_rounding: str = ""  # the codec's rotation binning: floor (paper) or round (X-ICM)
 
     def to_dict(self) -> dict[str, Any]:
         return {
+            "demos_in_prompt": self.demos_in_prompt,
+            "planner": self.planner,
+            "rotation_rounding": self.rotation_rounding,
             "predictor": self.predictor,
             "plan": list(self.plan),
             "plan_source": self.plan_source,
@@ -85,8 +113,12 @@ class DecisionTrace:
         t = ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in self.timings_s.items())
         lines = [
             f"predictor: {self.predictor}",
-            f"plan ({self.plan_source}): {', '.join(self.plan) or '(none)'}",
+            f"plan ({plan_source_label(self.plan_source)}): {', '.join(self.plan) or '(none)'}",
         ]
+        if self.demos_in_prompt is not None:
+            lines.append(f"demos in the prompt: {self.demos_in_prompt}")
+        if self.rotation_rounding:
+            lines.append(f"rotation rounding: {self.rotation_rounding}")
         if self.retrieval:
             demos = self.retrieval.get("demos", [])
             n_cov = sum(d["library"] == "coverage" for d in demos)

@@ -4,7 +4,8 @@
 ==========  ==========================================  =====================
 ablation    demo selection                              prompt
 ==========  ==========================================  =====================
-``bs``      random demos (seed 42, as X-ICM's baseline)  X-ICM, no skills
+``bs``      random demos, drawn anew for every query     X-ICM, no skills
+            (seed 42 + eval seed, as X-ICM's baseline)
 ``ddl``     dynamic library only (k_sim + k_cov demos)   X-ICM, no skills
 ``cdl``     dynamic + coverage-aware libraries           X-ICM, no skills
 ``sa-icl``  dynamic + coverage-aware libraries           skill-augmented (full method)
@@ -18,6 +19,8 @@ from collections.abc import Collection
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
+import numpy as np
+
 from dr_core.config import RetrievalConfig
 from dr_core.exceptions import DRError
 from dr_core.predictors.base import (
@@ -27,10 +30,18 @@ from dr_core.predictors.base import (
     PredictorError,
     PredictorQuery,
     SkillLibrary,
+    planner_details,
 )
 from dr_core.predictors.selection import SELECTIONS
-from dr_core.prompting import Prompt, PromptExample, PromptQuery, build_prompt, parse_actions
-from dr_core.prompting.observation import observation_text
+from dr_core.prompting import (
+    PROMPT_STYLES,
+    Prompt,
+    PromptExample,
+    PromptQuery,
+    build_prompt,
+    parse_actions,
+)
+from dr_core.prompting.observation import observation_text, scene_voxels
 from dr_core.prompting.parser import ParseResult
 from dr_core.retrieval import RetrievalResult
 from dr_core.skills import SkillLabel
@@ -53,16 +64,35 @@ class ICLConfig:
     # X-ICM samples at temperature 0.1 with top_p 0.001, which keeps only the likeliest token:
     # greedy decoding, which is what 0 means here.
     temperature: float = 0.0
+    # None: by the ablation (skills -> skill_augmented, else xicm, X-ICM's exact strings).
+    prompt_style: str | None = None
 
     def __post_init__(self) -> None:
         if self.selection not in SELECTIONS:
             raise PredictorError(f"unknown demo selection {self.selection!r}; valid: {', '.join(SELECTIONS)}")
+        if self.prompt_style is not None and self.prompt_style not in PROMPT_STYLES:
+            raise PredictorError(
+                f"unknown prompt style {self.prompt_style!r}; valid: {', '.join(PROMPT_STYLES)}"
+            )
+
+    @property
+    def style(self) -> str:
+        """The prompt style used: the configured one, or the ablation's."""
+        return self.prompt_style or ("skill_augmented" if self.skills else "xicm")
         if self.max_actions < 1:
             raise PredictorError(f"max_actions must be >= 1, got {self.max_actions}")
 
     @property
     def num_demos(self) -> int:
         return self.retrieval.k_sim + self.retrieval.k_cov
+
+
+def query_draw_seed(random_seed: int, query: int) -> int:
+    """The seed of the random baseline's draw for the ``query``-th query of an episode: X-ICM
+    seeds once (42) and draws anew per query; so does this, reproducibly per (seed, query)."""
+    if query == 0:
+        return int(random_seed)  # the first draw is the seed's own, as before
+    return int(np.random.default_rng([int(random_seed), int(query)]).integers(2**31 - 1))
 
 
 ABLATIONS: dict[str, ICLConfig] = {
@@ -99,6 +129,7 @@ class ICLPredictor:
         self.config = config or ICLConfig()
         self.name = name
         self.codec = library.codec
+        self._queries = 0  # queries answered: the random baseline draws anew for each (X-ICM)
         if self.config.selection != "random" and planner is None:
             raise PredictorError(
                 f"demo selection {self.config.selection!r} needs a planner (the plan drives retrieval)"
@@ -122,25 +153,28 @@ class ICLPredictor:
     ) -> tuple[list[int], dict[str, Any], RetrievalResult]:
         """Phases 2-3: the demo indices in prompt order, their JSON record, and the full result."""
         cfg = self.config
+        seed = query_draw_seed(cfg.random_seed, self._queries)
         result = self.library.select(
             plan,
             query.observation,
             cfg.retrieval,
             selection=cfg.selection,
-            seed=cfg.random_seed,
+            seed=seed,
             exclude=exclude,
             pin=pin,
         )
         record = {"selection": cfg.selection, **result.to_dict()}
         if cfg.selection == "random":
             record["seed"] = cfg.random_seed
+            record["draw"] = {"query": self._queries, "seed": seed}
         return result.indices, record, result
 
     def make_prompt(self, chosen: list[int], plan: list[SkillLabel], query: PredictorQuery) -> Prompt:
         """Phase 4a: the skill-augmented (or X-ICM) prompt for the chosen demos."""
-        style = "skill_augmented" if self.config.skills else "xicm"
+        style = self.config.style
+        with_skills = style == "skill_augmented"
         examples = [
-            PromptExample.from_demo(self.library.demos[i], self.codec, require_skills=self.config.skills)
+            PromptExample.from_demo(self.library.demos[i], self.codec, require_skills=with_skills)
             for i in chosen
         ]
         obs = query.observation
@@ -148,6 +182,7 @@ class ICLPredictor:
             instruction=query.instruction,
             observation=observation_text(obs.objects, self.codec, obs.gripper_open, obs.gripper_pose),
             plan=tuple(str(s) for s in plan),
+            objects=scene_voxels(obs.objects, self.codec),
         )
         return build_prompt(examples, q, self.codec, style=style)
 
@@ -202,6 +237,7 @@ class ICLPredictor:
 
         t = time.perf_counter()
         chosen, retrieval, _ = self.select(plan, query, exclude=exclude, pin=pin)
+        self._queries += 1
         timings["retrieval"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -224,6 +260,9 @@ class ICLPredictor:
             else {},
             llm=completion.to_dict() if completion is not None else None,
             error=error,
+            demos_in_prompt=prompt.num_demos,
+            planner=planner_details(self.planner) if plan_source != "given" else None,
+            rotation_rounding=self.codec.rotation_rounding,
         )
         if completion is None:
             # Replies that never satisfied the grammar: a parse failure; no reply at all: the backend.

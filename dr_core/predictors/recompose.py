@@ -32,6 +32,7 @@ from dr_core.predictors.base import (
     PredictorError,
     PredictorQuery,
     SkillLibrary,
+    planner_details,
 )
 from dr_core.predictors.selection import SELECTIONS
 from dr_core.skills import SkillLabel, default_vocabulary
@@ -71,6 +72,7 @@ class Recomposer:
             raise PredictorError(f"unknown demo selection {selection!r}; valid: {', '.join(SELECTIONS)}")
         self.selection = selection
         self.random_seed = random_seed
+        self._queries = 0  # a random selection draws anew for every query (as X-ICM's baseline)
         vocab = default_vocabulary()
         self._grasp, self._release = vocab.grasp_verb, vocab.release_verb
 
@@ -120,9 +122,16 @@ class Recomposer:
             )
 
         t = time.perf_counter()
+        from dr_core.predictors.icl import query_draw_seed
+
         result = self.library.select(
-            plan, query.observation, self.retrieval, selection=self.selection, seed=self.random_seed
+            plan,
+            query.observation,
+            self.retrieval,
+            selection=self.selection,
+            seed=query_draw_seed(self.random_seed, self._queries),
         )
+        self._queries += 1
         timings["retrieval"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -172,6 +181,10 @@ class Recomposer:
             skills=tuple(skills),
             timings_s=timings,
             notes=tuple(notes),
+            # The recomposer has no prompt: the demos it recomposes from play that part.
+            demos_in_prompt=len(result.indices),
+            planner=planner_details(self.planner),
+            rotation_rounding=self.codec.rotation_rounding,
         )
         return Decision(actions=tuple(actions), trace=trace, failure="" if actions else "no_matching_skills")
 

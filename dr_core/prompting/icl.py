@@ -2,8 +2,9 @@
 
 Skill-augmented: each demo is ``[instr_i, obs_i, plan_i] -> [(s_1, a_1), ..., (s_K, a_K)]``,
 then the query ``[instr, obs, plan]``; the model answers with actions only.
-X-ICM baseline (the ablation without skills): ``[instr_i, obs_i] -> [a_1, ..., a_K]``, and the
-query without a plan.
+X-ICM baseline (the ablation without skills, style ``xicm``): X-ICM's exact strings (its
+``crosstask_icl_agent.py`` system prompt; demos ``['instruction': l, {obj: [x, y, z]}]>[[a_1],
+..., [a_K]], `` one after another and the query ``['instruction': l, {...}]>``), no other field.
 
 The prompt is a list of named sections (system, demo 1..N, query), so the dashboard can show
 tokens per section and diff two runs, and the demo block stays an identical prefix across the
@@ -19,7 +20,7 @@ from typing import Any, Literal
 from dr_core.actions import ActionCodec
 from dr_core.data.records import Demo, DiscreteAction
 from dr_core.exceptions import DRError
-from dr_core.prompting.observation import keyframe_observation_text
+from dr_core.prompting.observation import keyframe_observation_text, scene_voxels, xicm_observation
 
 PromptStyle = Literal["skill_augmented", "xicm"]
 PROMPT_STYLES: tuple[str, ...] = ("skill_augmented", "xicm")
@@ -48,13 +49,13 @@ SYSTEM_SKILL_AUGMENTED = (
     "Do not write skill labels, explanations or any other text."
 )
 
+# X-ICM's system prompt, verbatim (github jiaming-zhou/X-ICM, crosstask_icl_agent.py).
 SYSTEM_XICM = (
-    "You control a Franka Panda robot arm with a parallel gripper.\n"
-    + _ACTION_FORMAT
-    + "\nYou are shown demonstrations from other tasks as [task instruction, observation] > "
-    "[action_1, ..., action_N]. Then you get a new instruction and observation. Reply with the "
-    "actions for the new task only, as a list of 7-integer lists: [[...], [...], ...]. "
-    "Do not write any other text."
+    "You are a Franka Panda robot with a parallel gripper. We provide you with some demos from "
+    "some seen tasks, in the format of [task_instruction, observation]>[ 7-dim action_1, 7-dim "
+    "action_2, ..., 7-dim action_N ]. Then you will receive an unseen task instruction with a new "
+    "observation, and you need to output a list of 7-dim actions that match the trends in the "
+    "demos. Do not output anything else."
 )
 
 
@@ -67,6 +68,7 @@ class PromptExample:
     actions: tuple[DiscreteAction, ...]
     skills: tuple[str, ...] = ()  # s_1..s_K aligned with actions (empty for the baseline)
     demo_id: str = ""
+    objects: dict[str, list[int]] | None = None  # name -> voxel at o_0 (X-ICM's observation)
 
     @property
     def plan(self) -> tuple[str, ...]:
@@ -79,7 +81,8 @@ class PromptExample:
         for k, kf in enumerate(demo.segments):
             if kf.action is None:
                 raise PromptError(f"demo {demo.id!r}: segment {k + 1} has no action")
-            actions.append(kf.action.discrete)
+            # Re-encoded from the stored pose, so the codec's rotation rounding applies.
+            actions.append(codec.reencode(kf.action))
         skills = demo.skills
         if require_skills and any(s is None for s in skills):
             missing = [k + 1 for k, s in enumerate(skills) if s is None]
@@ -93,6 +96,7 @@ class PromptExample:
             actions=tuple(actions),
             skills=tuple(str(s) for s in skills) if require_skills else (),
             demo_id=demo.id,
+            objects=scene_voxels(demo.keyframes[0].scene, codec),
         )
 
 
@@ -103,6 +107,7 @@ class PromptQuery:
     instruction: str
     observation: str
     plan: tuple[str, ...] = ()
+    objects: dict[str, list[int]] | None = None  # name -> voxel (X-ICM's observation)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -135,6 +140,7 @@ def count_tokens(text: str, tokenizer: Any) -> int:
 class Prompt:
     sections: tuple[PromptSection, ...]
     style: str
+    joiner: str = "\n\n"  # between the user turn's sections ("" for X-ICM's run-on string)
 
     @property
     def system(self) -> str:
@@ -143,11 +149,16 @@ class Prompt:
     @property
     def demo_block(self) -> str:
         """Every demo section: the part that stays the same across steps of a rollout."""
-        return "\n\n".join(s.text for s in self.sections if s.kind == "demo")
+        return self.joiner.join(s.text for s in self.sections if s.kind == "demo")
+
+    @property
+    def num_demos(self) -> int:
+        """Demos really in the prompt (not the nominal k_sim + k_cov)."""
+        return sum(s.kind == "demo" for s in self.sections)
 
     @property
     def user(self) -> str:
-        return "\n\n".join(s.text for s in self.sections[1:])
+        return self.joiner.join(s.text for s in self.sections[1:])
 
     @property
     def text(self) -> str:
@@ -166,16 +177,24 @@ class Prompt:
     def to_dict(self) -> dict[str, Any]:
         return {
             "style": self.style,
+            "num_demos": self.num_demos,
             "sections": [
                 {"name": s.name, "kind": s.kind, "demo_id": s.demo_id, "text": s.text} for s in self.sections
             ],
         }
 
 
+def _xicm_objects(objects: dict[str, list[int]] | None, what: str) -> dict[str, list[int]]:
+    if objects is None:
+        raise PromptError(f"{what} has no object voxels; X-ICM's observation needs them")
+    return objects
+
+
 def _render_demo(i: int, ex: PromptExample, with_skills: bool) -> str:
     if not with_skills:
-        actions = ", ".join(_action_text(a) for a in ex.actions)
-        return f"Demonstration {i}\n[{ex.instruction}, {ex.observation}] > [{actions}]"
+        # X-ICM: f"{obs}>{actions}, " with actions as Python's repr of a list of lists.
+        obs = xicm_observation(ex.instruction, _xicm_objects(ex.objects, f"demo {ex.demo_id or i}"))
+        return f"{obs}>[{', '.join(_action_text(a) for a in ex.actions)}], "
     if len(ex.skills) != len(ex.actions):
         raise PromptError(
             f"demo {ex.demo_id or i}: {len(ex.skills)} skills for {len(ex.actions)} actions; "
@@ -193,7 +212,7 @@ def _render_demo(i: int, ex: PromptExample, with_skills: bool) -> str:
 
 def _render_query(q: PromptQuery, with_skills: bool) -> str:
     if not with_skills:
-        return f"New task\n[{q.instruction}, {q.observation}] >"
+        return f"{xicm_observation(q.instruction, _xicm_objects(q.objects, 'the query'))}>"
     plan = ", ".join(q.plan) if q.plan else "(none)"
     return f"New task\ninstruction: {q.instruction}\nobservation: {q.observation}\nplan: {plan}\nactions:"
 
@@ -213,7 +232,7 @@ def build_prompt(
         "rot_range": f"0-{codec.rot_bins - 1}",
         "step": codec.rot_step_deg,
     }
-    system = (SYSTEM_SKILL_AUGMENTED if with_skills else SYSTEM_XICM).format(**fmt)
+    system = SYSTEM_SKILL_AUGMENTED.format(**fmt) if with_skills else SYSTEM_XICM
     sections = [PromptSection(name="system", kind="system", text=system)]
     for i, ex in enumerate(demos, start=1):
         sections.append(
@@ -222,4 +241,4 @@ def build_prompt(
             )
         )
     sections.append(PromptSection(name="query", kind="query", text=_render_query(query, with_skills)))
-    return Prompt(sections=tuple(sections), style=style)
+    return Prompt(sections=tuple(sections), style=style, joiner="\n\n" if with_skills else "")

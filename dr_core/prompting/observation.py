@@ -48,3 +48,11 @@ def observation_text(
 
 def keyframe_observation_text(keyframe: Keyframe, codec: ActionCodec) -> str:
     return observation_text(keyframe.scene, codec, keyframe.gripper_open, keyframe.gripper_pose)
+
+
+def xicm_observation(instruction: str, voxels: Mapping[str, Sequence[int]]) -> str:
+    """X-ICM's observation string, exactly as its ``form_obs(..., cross_task_eval=1)`` writes
+    it: ``['instruction': put the cup in the bin, {'cup': [52, 40, 3], 'bin': [60, 30, 1]}]``
+    (Python's repr of a name -> voxel dict; position only, no gripper)."""
+    objs = ", ".join(f"{name!r}: [{', '.join(str(int(v)) for v in vox)}]" for name, vox in voxels.items())
+    return f"['instruction': {instruction}, {{{objs}}}]"

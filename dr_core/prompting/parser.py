@@ -25,6 +25,10 @@ WARNING_KINDS = ("prose", "skill_label")
 
 _INNER = re.compile(r"\[([^\[\]]*)\]")
 _INT = re.compile(r"^[+-]?\d+$")
+# A bin index has at most a few digits; longer numbers are out of range without converting
+# them (int() of thousands of digits is slow, and refused past 4300 digits).
+_MAX_DIGITS = 9
+_SHOWN = 80  # characters of reply text quoted in a message
 _NAMES = ("ix", "iy", "iz", "iroll", "ipitch", "iyaw", "gripper")
 
 
@@ -74,6 +78,33 @@ class ParseResult:
         }
 
 
+def _short(text: str) -> str:
+    """``text`` cut to a length a message can quote."""
+    return text if len(text) <= _SHOWN else text[: _SHOWN - 3] + "..."
+
+
+def _label_before(reply: str, start: int) -> int | None:
+    """Start of an identifier directly before ``reply[start]`` (``Grasp[cup]``), else None.
+
+    Scans backwards over whitespace and identifier characters only, so over a whole reply the
+    scans never overlap: parsing stays linear in the reply's length.
+    """
+    i = start
+    while i > 0 and reply[i - 1].isspace():
+        i -= 1
+    end = i
+    while i > 0 and (reply[i - 1].isascii() and (reply[i - 1].isalnum() or reply[i - 1] == "_")):
+        i -= 1
+    while i < end and reply[i].isdigit():  # an identifier starts with a letter or '_'
+        i += 1
+    return i if i < end else None
+
+
+def _to_int(x: str) -> int | None:
+    """The integer of a checked digit string, or None when it has too many digits."""
+    return int(x) if len(x.lstrip("+-")) <= _MAX_DIGITS else None
+
+
 def _prose_issues(reply: str, covered: list[tuple[int, int]]) -> list[ParseIssue]:
     """Runs of text outside every bracket group that are more than list punctuation."""
     issues = []
@@ -110,18 +141,19 @@ def parse_actions(
         span = (m.start(), m.end())
         covered.append(span)
         text = m.group(0)
-        before = reply[: m.start()]
-        verb = re.search(r"([A-Za-z_][A-Za-z0-9_]*)\s*$", before)
-        if verb:
+        shown = _short(text)
+        verb_start = _label_before(reply, m.start())
+        if verb_start is not None:
             # ``Grasp[cup]``: a skill label, not an action list.
-            covered.append((verb.start(1), m.start()))
+            verb = reply[verb_start : m.start()].rstrip()
+            covered.append((verb_start, m.start()))
             issues.append(
                 ParseIssue(
                     kind="skill_label",
-                    message=f"skill label {verb.group(1) + text!r} in the reply "
+                    message=f"skill label {_short(verb + text)!r} in the reply "
                     "(the model should output actions only)",
-                    span=(verb.start(1), m.end()),
-                    text=verb.group(1) + text,
+                    span=(verb_start, m.end()),
+                    text=verb + text,
                 )
             )
             continue
@@ -132,7 +164,7 @@ def parse_actions(
             issues.append(
                 ParseIssue(
                     kind="wrong_arity",
-                    message=f"{text} has {len(items)} value(s); an action has 7 "
+                    message=f"{shown} has {len(items)} value(s); an action has 7 "
                     "[ix, iy, iz, iroll, ipitch, iyaw, gripper]",
                     span=span,
                     text=text,
@@ -144,24 +176,25 @@ def parse_actions(
             issues.append(
                 ParseIssue(
                     kind="not_integer",
-                    message=f"{text}: {', '.join(repr(b) for b in bad)} "
+                    message=f"{shown}: {_short(', '.join(repr(b) for b in bad))} "
                     "not an integer; every value must be an integer bin",
                     span=span,
                     text=text,
                 )
             )
             continue
-        values = tuple(int(x) for x in items)
+        ints = [_to_int(x) for x in items]
         out = [
-            f"{n}={v} (valid 0..{hi})"
-            for n, v, hi in zip(_NAMES, values, upper, strict=True)
-            if not 0 <= v <= hi
+            f"{n}={_short(x) if v is None else v} (valid 0..{hi})"
+            for n, x, v, hi in zip(_NAMES, items, ints, upper, strict=True)
+            if v is None or not 0 <= v <= hi
         ]
         if out:
             issues.append(
-                ParseIssue(kind="out_of_range", message=f"{text}: {'; '.join(out)}", span=span, text=text)
+                ParseIssue(kind="out_of_range", message=f"{shown}: {'; '.join(out)}", span=span, text=text)
             )
             continue
+        values = tuple(ints)
         actions.append(values)  # type: ignore[arg-type]
 
     # A '[' never closed: typically a reply cut off by the token limit.

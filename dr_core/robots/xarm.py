@@ -38,6 +38,10 @@ from dr_core.robots.exceptions import (
 from dr_core.robots.log import CommandLog
 from dr_core.robots.safety import SafetyConfig, SafetyGate, clip_to_workspace
 
+# Commands that never move the arm and stay allowed after a stop (clearing an error after an
+# inspection); every other state-changing command is refused once a stop is requested.
+_ALLOWED_AFTER_STOP = frozenset({"clean_error", "clean_warn"})
+
 # SDK return codes (xarm/x3/code.py APIState) the robot reacts to.
 CODE_OK, CODE_NOT_CONNECTED, CODE_NOT_READY, CODE_EMERGENCY_STOP = 0, -1, -2, -9
 CODE_HAS_ERROR, CODE_HAS_WARN, CODE_STATE_NOT_READY = 1, 2, 9
@@ -143,6 +147,13 @@ class PlannedMove:
 Locator = Callable[[Any], Mapping[str, ObjectState]]
 
 
+class _StopBeforeSend(StoppedError):
+    """A stop arrived after a command was checked and before it reached the SDK."""
+
+    def __init__(self, command: str, reason: str):
+        super().__init__(f"stop requested ({reason or 'stop'}) before {command} reached the xArm")
+
+
 class XArmRobot:
     """An xArm6 as a :class:`~dr_core.robots.base.Robot`; see the module docstring for the flow.
 
@@ -170,6 +181,9 @@ class XArmRobot:
         self._api = api
         self._gate = SafetyGate()
         self._motion = threading.Lock()
+        # Held while checking the stop flag and handing a command to the SDK, and while stop()
+        # raises the flag: a command is either on its way before the stop, or refused.
+        self._sdk = threading.RLock()
         self._callbacks_registered = False
         self._sim_position: Vec3 = self.config.home_position
         self._sim_quat: QuatWXYZ = normalize_quat_wxyz(self.config.home_quat_wxyz)
@@ -285,7 +299,14 @@ class XArmRobot:
 
         It is the one command a dry run still sends (when connected): stopping is always safe.
         """
-        self._gate.request_stop(reason)
+        # Wait briefly for a command already inside the SDK, so none starts after the flag; a
+        # hung SDK call must not delay the stop, so raise it regardless after 0.5 s.
+        got = self._sdk.acquire(timeout=0.5)
+        try:
+            self._gate.request_stop(reason)
+        finally:
+            if got:
+                self._sdk.release()
         self._message = f"stopped: {reason}"
         if self._api is not None and self._gate.connected:
             try:
@@ -340,7 +361,15 @@ class XArmRobot:
             self.log.add(command, params, dry_run=True, clipped=clipped, note=note)
             return None
         try:
-            result = getattr(self._api, command)(**params)
+            with self._sdk:
+                # The last check, right before the SDK: a stop that came in while this command
+                # was being planned, guarded or logged wins.
+                if self._gate.stop_requested and command not in _ALLOWED_AFTER_STOP:
+                    raise _StopBeforeSend(command, self._gate.stop_reason)
+                result = getattr(self._api, command)(**params)
+        except _StopBeforeSend as e:
+            self.log.add(command, params, clipped=clipped, note=f"not sent: {e}")
+            raise
         except Exception as e:
             self.log.add(
                 command, params, sent=True, clipped=clipped, note=f"SDK raised {type(e).__name__}: {e}"
@@ -436,6 +465,8 @@ class XArmRobot:
             status = self._move_arm(move)
             if status != "stopped" and self.config.gripper and move.gripper_open != self._gripper_open:
                 status = self._move_gripper(move)
+        except _StopBeforeSend:
+            status = "stopped"  # nothing more was sent; the stop is latched
         finally:
             self._motion.release()
         return SentCommand(

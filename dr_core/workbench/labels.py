@@ -18,6 +18,9 @@ from dr_core.exceptions import DRError, SkillLabelError
 from dr_core.skills import SkillLabel, validate_labels
 
 STATUSES = ("unlabelled", "auto", "reviewed", "edited")
+# RLBench's cameras, in the order the Library tab shows them.
+CAMERA_ORDER = ("front", "overhead", "left_shoulder", "right_shoulder", "wrist")
+DISPLAY_SUFFIX = "_display"  # a camera's display render (>= 256 px), beside its feature image
 EPISODE_COLUMNS = ["demo", "task", "split", "segments", "status", "flagged", "skills"]
 
 
@@ -81,11 +84,21 @@ def episode_rows(ws: Any, filt: EpisodeFilter | None = None) -> list[list[Any]]:
 class FrameView:
     index: int  # keyframe index k (0 = o_0)
     frame: int  # dense frame
-    image: str | None  # file path of the front image
+    image: str | None  # file path of the front image (its display render when the library has one)
     label: str  # "" for o_0 or an unlabelled segment
     source: str
     action: str  # the 7 ints as text
     gripper: str  # open / closed
+    views: tuple[tuple[str, str], ...] = ()  # (camera, file path) per camera, display renders first
+
+
+def camera_views(images: Any) -> tuple[tuple[str, str], ...]:
+    """(camera, path) for each camera of a keyframe, RLBench order first; a camera's display
+    render (``<camera>_display``) stands for it when stored, else its feature image."""
+    paths = {k: str(v) for k, v in images.items() if isinstance(v, Path)}
+    cams = [c for c in CAMERA_ORDER if c in paths or c + DISPLAY_SUFFIX in paths]
+    cams += sorted({k.removesuffix(DISPLAY_SUFFIX) for k in paths} - set(cams))
+    return tuple((c, paths.get(c + DISPLAY_SUFFIX) or paths[c]) for c in cams)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -105,12 +118,14 @@ def demo_view(ws: Any, demo_id: str) -> DemoView:
     summary = next((s for s in ws.store.list_demos(search=demo_id) if s.id == demo_id), None)
     frames = []
     for k, kf in enumerate(demo.keyframes):
-        img = kf.images.get("front")
+        views = camera_views(kf.images)
+        front = dict(views).get("front")
         frames.append(
             FrameView(
                 index=k,
                 frame=kf.frame,
-                image=str(img) if isinstance(img, Path) else None,
+                image=front,
+                views=views,
                 label=str(kf.label) if kf.label else "",
                 source=kf.label.source if kf.label else "",
                 action=json.dumps(list(kf.action.discrete)) if kf.action else "(o_0: start)",

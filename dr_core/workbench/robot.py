@@ -13,25 +13,45 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from dr_core.exceptions import DRError
+from dr_core.exceptions import ActionError, DRError
 
 LOG_COLUMNS = ["time", "command", "sent", "parameters", "note"]
 PREVIEW_COLUMNS = ["#", "target (m)", "clipped", "rpy (deg)", "gripper", "speed (m/s)"]
 
 
+MAX_ACTIONS_TEXT = 100_000  # characters; a plan is a few hundred
+_EXAMPLE = "e.g. [[50, 40, 30, 0, 36, 36, 1]]"
+
+
+def _no_constant(name: str) -> Any:
+    # json.loads accepts NaN, Infinity and -Infinity by default; an action bin never is one.
+    raise ActionError(f"actions must be integers, got {name}; {_EXAMPLE}")
+
+
 def parse_actions_text(text: str) -> list[tuple[int, ...]]:
-    """``[[ix, iy, iz, ir, ip, iy, g], ...]`` typed or pasted by the user."""
+    """``[[ix, iy, iz, ir, ip, iy, g], ...]`` typed or pasted by the user; anything else (NaN,
+    Infinity, null, floats, booleans, nesting) raises :class:`ActionError`."""
+    if not isinstance(text, str) or len(text) > MAX_ACTIONS_TEXT:
+        raise ActionError(f"actions must be JSON text of at most {MAX_ACTIONS_TEXT} characters, {_EXAMPLE}")
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise DRError(
-            f"actions must be a JSON list of 7-int lists, e.g. [[50, 40, 30, 0, 36, 36, 1]]: {e}"
-        ) from None
-    if not isinstance(data, list) or not data or not all(isinstance(a, list) and len(a) == 7 for a in data):
-        raise DRError(
-            "actions must be a non-empty JSON list of 7-int lists, e.g. [[50, 40, 30, 0, 36, 36, 1]]"
+        data = json.loads(
+            text,
+            parse_constant=_no_constant,
+            parse_float=_no_constant,
+            parse_int=lambda s: int(s) if len(s) <= 12 else _no_constant(f"a {len(s)}-digit number"),
         )
-    return [tuple(int(v) for v in a) for a in data]
+    except (json.JSONDecodeError, RecursionError) as e:
+        raise ActionError(f"actions must be a JSON list of 7-int lists, {_EXAMPLE}: {str(e)[:120]}") from None
+    if not isinstance(data, list) or not data or not all(isinstance(a, list) and len(a) == 7 for a in data):
+        raise ActionError(f"actions must be a non-empty JSON list of 7-int lists, {_EXAMPLE}")
+    for a in data:
+        bad = [v for v in a if isinstance(v, bool) or not isinstance(v, int) or abs(v) > 10**9]
+        if bad:
+            raise ActionError(
+                f"every value of an action must be an integer bin, got {str(bad[0])[:40]} in "
+                f"{str(a)[:120]}; {_EXAMPLE}"
+            )
+    return [tuple(a) for a in data]
 
 
 @dataclass

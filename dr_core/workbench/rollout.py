@@ -34,6 +34,9 @@ class RolloutJob:
     seed: int
     predictor_name: str
     max_steps: int
+    variation: int | None = None
+    instruction: str = ""
+    plan_source: str = ""  # "oracle plan" or "LLM planner" (see plan_source_label)
     stop: threading.Event = field(default_factory=threading.Event)
     steps: list[StepRecord] = field(default_factory=list)
     snapshots: list[Snapshot] = field(default_factory=list)
@@ -47,6 +50,15 @@ class RolloutJob:
     @property
     def running(self) -> bool:
         return self.thread is not None and self.thread.is_alive()
+
+    def header(self) -> str:
+        """The episode's instruction, variation and where its plan comes from."""
+        if not self.instruction:
+            return ""
+        return (
+            f"**Instruction:** {self.instruction} · task `{self.task}`, seed {self.seed}, "
+            f"variation {self.variation} · plan: **{self.plan_source}**"
+        )
 
     def progress(self) -> str:
         if self.error:
@@ -91,6 +103,7 @@ class RolloutRunner:
         max_steps: int | None = None,
         show_demo_paths: bool = False,
         env_backend: str = "mujoco",
+        variation: int | None = None,
     ) -> RolloutJob:
         if self.server is not None and self._live is not None and self._live.running:
             # One 3D view serves every browser session: two live rollouts would draw over each other.
@@ -104,13 +117,28 @@ class RolloutRunner:
             env = self.ws.make_env(task, env_backend)
         mirrored = hasattr(env, "sim")  # only a MuJoCo scene can be mirrored into the 3D view
         try:
-            planner = self.ws.planner(task=task, seed=seed)
+            # The episode's instruction and variation, known before it runs: the oracle plan
+            # follows the variation, and the tab shows the instruction.
+            descriptions, _ = env.reset(seed=seed, variation=variation)
+            variation = int(env.get_state().get("variation") or 0)
+            planner = self.ws.planner(task=task, seed=seed, variation=variation)
             pred = self.ws.predictor(predictor, ablation=ablation, planner=planner)
         except DRError:
             env.close()
             raise
+        from dr_core.predictors import plan_source_label
+
         limit = max_steps or env.task.max_steps
-        job = RolloutJob(task=task, seed=int(seed), predictor_name=pred.name, max_steps=limit, _env=env)
+        job = RolloutJob(
+            task=task,
+            seed=int(seed),
+            predictor_name=pred.name,
+            max_steps=limit,
+            variation=variation,
+            instruction=descriptions[0] if descriptions else env.task.description,
+            plan_source=plan_source_label(getattr(planner, "source", "planner")),
+            _env=env,
+        )
         if self.server is not None and mirrored:
             from dr_core.viz import MujocoViserScene
 
@@ -150,6 +178,7 @@ class RolloutRunner:
                     env,
                     pred,
                     seed=seed,
+                    variation=variation,
                     max_steps=limit,
                     stop=job.stop,
                     on_step=on_step,

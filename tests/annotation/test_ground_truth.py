@@ -109,3 +109,47 @@ def test_relabels_a_demo_read_back_from_the_store(tmp_path):
         back = store.get_demo(demo.id)
         relabelled = annotate_with_ground_truth(back, store.metadata.movable_objects(back.task)).demo
     assert relabelled.skills == labelled.skills
+
+
+def _verbs_and_plan(task: str, seed: int, variation: int | None = None) -> tuple[list[str], str]:
+    env = make_env(task, render=False)
+    demo = collect_demo(env, seed=seed, variation=variation, cameras=()).demo
+    result = annotate_with_ground_truth(demo, env.task.movable_objects)
+    assert validate_demo(result.demo, env.task.movable_objects).ok, task
+    return [s.verb for s in result.demo.skills], format_plan(result.demo.skills)
+
+
+# AGNOSTOS tasks on the suite's generic primitives: the label each one's key motion must get.
+PRIMITIVE_LABELS = [
+    ("close_fridge", "Close[fridge_door], Close[fridge_door]"),  # the hinged door, vertical axis
+    ("close_laptop_lid", "Close[laptop_lid]"),  # the same primitive as a lid
+    ("toilet_seat_down", "Close[toilet_seat]"),
+    ("lamp_on", "Press[lamp_button]"),
+    ("turn_oven_on", "Grasp[oven_knob], Turn[oven_knob], Release[oven_knob]"),
+    ("sweep_to_dustpan_of_size", "Sweep[dirt, "),
+    ("basketball_in_hoop", "Move[basketball, hoop], Release[basketball]"),  # a drop, not a Place
+    ("insert_onto_square_peg", "Grasp[square_ring], Lift[square_ring]"),  # held by one side
+    ("take_lid_off_saucepan", "Grasp[saucepan_lid], Lift[saucepan_lid]"),  # a free lid is carried
+    ("place_shape_in_shape_sorter", "Insert["),
+]
+
+
+@pytest.mark.parametrize(("task", "fragment"), PRIMITIVE_LABELS, ids=[t for t, _ in PRIMITIVE_LABELS])
+def test_labels_of_the_generic_primitives(task, fragment):
+    _, plan = _verbs_and_plan(task, seed=0)
+    assert fragment in plan, plan
+
+
+def test_labels_vary_where_real_demos_vary():
+    """One or two Reach before a grasp; a drop from the carry height (Move, Release) or a put
+    lowered first (Insert, Release), as the expert's per-episode style decides."""
+    reaches, endings = set(), set()
+    for seed in range(8):
+        verbs, _ = _verbs_and_plan("put_rubbish_in_bin", seed)
+        reaches.add(verbs[: verbs.index("Grasp")].count("Reach"))
+        endings.add(tuple(verbs[-2:]))
+    for seed in range(6):
+        verbs, _ = _verbs_and_plan("basketball_in_hoop", seed)
+        reaches.add(verbs[: verbs.index("Grasp")].count("Reach"))
+    assert reaches == {1, 2}
+    assert endings == {("Insert", "Release"), ("Move", "Release")}

@@ -6,6 +6,7 @@ import pytest
 
 from dr_core.cli import main
 from dr_core.data.store import LibraryStore, load_library
+from dr_core.envs import task_names
 from dr_core.envs.mujoco.render import render_available
 
 RENDER_OK, RENDER_WHY = render_available()
@@ -102,6 +103,33 @@ def test_mismatched_resume_and_unknown_tasks_fail_clearly(tmp_path, capsys):
     )
     assert rc == 2 and "image_size" in capsys.readouterr().err
     rc = main(["build-library", "--tasks", "make_coffee", "--out", str(tmp_path / "x"), "--no-progress"])
-    assert rc == 2 and "Valid tasks: pick_and_lift" in capsys.readouterr().err
+    assert rc == 2 and f"Valid tasks: {task_names()[0]}" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["build-library", "--image-size", "big", "--out", str(tmp_path / "y")])
+
+
+@needs_gl
+def test_display_cameras_webp_and_the_recorded_command(tmp_path, capsys):
+    out = tmp_path / "lib"
+    cams = "front,overhead,left_shoulder,right_shoulder,wrist"
+    argv = ["build-library", "--tasks", "lamp_on", "--episodes-per-task", "1", "--out", str(out),
+            "--display-cameras", cams, "--image-format", "webp", "--no-progress"]  # fmt: skip
+    assert main(argv) == 0
+    with LibraryStore.open(out) as store:
+        meta = store.metadata
+        demo = next(iter(store.demos()))
+    b = meta.builder
+    assert b["phi_vis_camera"] == "front" and b["display_cameras"] == cams.split(",")
+    assert b["command"].startswith("dr build-library --tasks lamp_on --episodes-per-task 1")
+    assert "--display-cameras " + cams in b["command"] and "--image-format webp" in b["command"]
+    kf = demo.keyframes[1]
+    assert set(kf.images) == {"front", *(c + "_display" for c in cams.split(","))}
+    from PIL import Image
+
+    with Image.open(kf.images["front"]) as im:
+        assert im.format == "WEBP" and im.size == (128, 128)
+    with Image.open(kf.images["wrist_display"]) as im:
+        assert im.size == (256, 256)
+    assert main(["build-library", "--tasks", "lamp_on", "--out", str(tmp_path / "y"),
+                 "--display-cameras", "side", "--no-progress"]) == 2  # fmt: skip
+    assert "valid cameras: front" in capsys.readouterr().err

@@ -16,7 +16,9 @@ def test_demo_structure_for_every_task(name):
     env = make_env(name, render=False)
     rec = collect_demo(env, seed=0, cameras=())
     demo = rec.demo
-    n_wp = len(make_env(name, render=False).reset(seed=0, variation=rec.variation) and env.expert_waypoints())
+    fresh = make_env(name, render=False)
+    fresh.reset(seed=rec.seed, variation=rec.variation)
+    n_wp = len(fresh.expert_waypoints())
     assert demo.keyframes[0].frame == 0 and demo.keyframes[0].action is None
     assert demo.num_segments == n_wp
     assert 30 <= rec.dense_frames <= 300

@@ -42,3 +42,25 @@ def test_render_can_be_turned_off():
     _, obs = env.reset(seed=0)
     assert obs.cameras == {}
     assert env.observe(render=True).cameras["front"].rgb is not None
+
+
+def test_rlbench_cameras_and_framing_show_every_object():
+    """front and overhead frame the whole workspace: every object of every task, at reset, is
+    in at least one of them; all five cameras render, and display renders come at 256 px."""
+    from dr_core.envs import make_env, task_names
+    from dr_core.envs.mujoco.scene import CAMERAS
+
+    assert set(CAMERAS) == {"front", "overhead", "left_shoulder", "right_shoulder", "wrist"}
+    for name in task_names():
+        env = make_env(name, cameras=("front", "overhead"), image_size=(64, 64))
+        _, obs = env.reset(seed=0)
+        hidden = [
+            o for o in env.task.objects if not (obs.mask("front", o).any() or obs.mask("overhead", o).any())
+        ]
+        assert not hidden, f"{name}: {hidden} seen by neither front nor overhead"
+        env.close()
+    env = make_env("close_jar", cameras=CAMERAS, image_size=(64, 64))
+    _, obs = env.reset(seed=1)
+    assert all(obs.rgb(c).std() > 5 for c in CAMERAS)
+    display = env.render_display(("front", "overhead"), (256, 256))
+    assert display["front"].shape == (256, 256, 3) and display["front"].std() > 5

@@ -22,8 +22,28 @@ def test_registry_mirrors_agnostos_splits():
     assert {"open_drawer", "stack_blocks", "push_buttons", "turn_tap", "close_drawer"} <= set(task_names())
 
 
+def test_shared_names_keep_the_agnostos_split_and_level():
+    from dr_core.envs.rlbench_adapter import (
+        AGNOSTOS_SEEN,
+        AGNOSTOS_UNSEEN_L1,
+        AGNOSTOS_UNSEEN_L2,
+        agnostos_split,
+    )
+
+    ours = set(task_names())
+    assert len(ours & set(AGNOSTOS_SEEN)) >= 16
+    assert len(ours & set(AGNOSTOS_UNSEEN_L1)) >= 11 and len(ours & set(AGNOSTOS_UNSEEN_L2)) >= 6
+    assert len(task_names("unseen_l1")) >= 11 and len(task_names("unseen_l2")) >= 9
+    for name in ours & set(AGNOSTOS_SEEN + AGNOSTOS_UNSEEN_L1 + AGNOSTOS_UNSEEN_L2):
+        info = task_info(name)
+        assert (info.split, info.level) == agnostos_split(name), name
+        assert info.rlbench_name == name
+        descriptions, _ = make_env(name, render=False).reset(seed=0)
+        assert len(set(descriptions)) >= 3, f"{name}: instruction templates need several phrasings"
+
+
 def test_unknown_task_names_list_the_valid_ones():
-    with pytest.raises(UnknownTaskError, match="Valid tasks: pick_and_lift") as e:
+    with pytest.raises(UnknownTaskError, match=f"Valid tasks: {task_names()[0]}") as e:
         task_info("open_drawr")
     assert "open_drawer" in str(e.value)  # the close match
     with pytest.raises(UnknownTaskError, match="valid: " + ", ".join(SPLITS)):
@@ -105,8 +125,8 @@ def test_state_of_another_task_is_refused():
 
 
 def test_bad_env_arguments_name_the_valid_values():
-    with pytest.raises(EnvError, match="front, wrist, overhead"):
-        make_env("open_drawer", cameras=("left_shoulder",))
+    with pytest.raises(EnvError, match="front, wrist, overhead, left_shoulder, right_shoulder"):
+        make_env("open_drawer", cameras=("side",))
     with pytest.raises(EnvError, match="image_size"):
         make_env("open_drawer", image_size=(4, 4))
     with pytest.raises(EnvError, match="mujoco"):

@@ -9,8 +9,11 @@ import pytest
 
 pytest.importorskip("mujoco")
 
+from dr_core.envs import task_names  # noqa: E402
 from dr_core.evaluation import EvalConfig  # noqa: E402
 from dr_core.llm import BaseClient, Completion  # noqa: E402
+
+L2_TASK = task_names("unseen_l2")[0]  # a Level-2 task of the registry
 
 SHIPPED = Path(__file__).resolve().parents[2] / "assets" / "library"
 REPLIES = (
@@ -53,7 +56,7 @@ def recompose_config(shipped_copy):
     """Two tasks (one per level), the recomposer on the expert plan: no model at all."""
     return EvalConfig(
         library=str(shipped_copy),
-        tasks=("close_drawer", "put_item_in_drawer"),
+        tasks=("close_drawer", L2_TASK),
         seeds=2,
         episodes=1,
         max_steps=6,

@@ -21,8 +21,9 @@ def test_run_report_resume_and_trace(shipped_copy, tmp_path, capsys):
     out = tmp_path / "run"
     assert main(args(shipped_copy, out)) == 0
     text = capsys.readouterr().out
-    assert "| Method | close_drawer | L-1 | L-2 | All |" in text
-    assert "| recompose/cdl |" in text and "3 episode(s) run, 0 already stored, 0 left" in text
+    assert "| Method | Plan | close_drawer | L-1 | L-2 | All |" in text
+    assert "| recompose/cdl | **oracle plan** |" in text and "planner `expert` (oracle plan" in text
+    assert "3 episode(s) run, 0 already stored, 0 left" in text
     assert (out / "report.md").read_text().startswith("# Evaluation: grid `components`")
     report = json.loads((out / "report.json").read_text())
     assert [m["name"] for m in report["methods"]] == ["recompose/bs", "recompose/ddl", "recompose/cdl"]

@@ -15,14 +15,16 @@ def cfg(**kw):
 
 
 def test_component_grid_follows_the_paper():
-    assert [m.name for m in make_grid(cfg())] == ["bs", "ddl", "cdl", "sa-icl"]
+    # The LLM planner's grid ends with its fullest method on the oracle plan, a row of its own.
+    assert [m.name for m in make_grid(cfg())] == ["bs", "ddl", "cdl", "sa-icl", "sa-icl (oracle plan)"]
+    assert [m.name for m in make_grid(cfg(oracle_row=False))] == ["bs", "ddl", "cdl", "sa-icl"]
     # The recomposer has no prompt, so skill labels cannot be switched off: it stops at cdl.
-    rec = make_grid(cfg(predictor="recompose"))
+    rec = make_grid(cfg(predictor="recompose", planner="expert"))
     assert [m.name for m in rec] == ["recompose/bs", "recompose/ddl", "recompose/cdl"]
 
 
 def test_demo_and_coverage_grids_split_k_sim_and_k_cov():
-    demos = make_grid(cfg(grid="demos"))
+    demos = make_grid(cfg(grid="demos", oracle_row=False))
     assert [(m.retrieval["k_sim"], m.retrieval["k_cov"]) for m in demos] == [
         (0, 0),
         (2, 3),
@@ -30,10 +32,10 @@ def test_demo_and_coverage_grids_split_k_sim_and_k_cov():
         (12, 3),
         (17, 3),
     ]
-    cov = make_grid(cfg(grid="coverage"))
+    cov = make_grid(cfg(grid="coverage", oracle_row=False))
     assert [(m.retrieval["k_sim"], m.retrieval["k_cov"]) for m in cov] == [(20 - k, k) for k in range(5)]
-    assert [m.encoder for m in make_grid(cfg(grid="encoder"))] == ["efficientnet-lite0", "none"]
-    llms = make_grid(cfg(grid="llm", grid_values=("embedded", "openai:Qwen/Qwen2.5-7B-Instruct")))
+    assert [m.encoder for m in make_grid(cfg(grid="encoder", oracle_row=False))] == ["efficientnet-lite0", "none"]
+    llms = make_grid(cfg(grid="llm", grid_values=("embedded", "openai:Qwen/Qwen2.5-7B-Instruct"), oracle_row=False))
     assert llms[1].llm == {"backend": "openai", "model": "Qwen/Qwen2.5-7B-Instruct"}
 
 

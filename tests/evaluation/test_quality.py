@@ -4,13 +4,16 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+from dr_core.envs import task_names  # noqa: E402
 from dr_core.evaluation.quality import quality_markdown, retrieval_quality
+
+L2_TASK = task_names("unseen_l2")[0]  # a Level-2 task of the registry
 
 
 def test_recall_grows_from_zero_demos_and_beats_random_at_few(recompose_config):
     cfg = replace(
         recompose_config,
-        tasks=("put_item_in_drawer",),
+        tasks=(L2_TASK,),
         grid="demos",
         grid_values=("0", "5"),
         episodes=1,
@@ -22,5 +25,9 @@ def test_recall_grows_from_zero_demos_and_beats_random_at_few(recompose_config):
     assert 0.0 < s["demos=5"]["recall_all"] <= q["plan_match"]["recall_ceiling_all"] <= 1.0
     assert s["demos=5"]["recall_all"] >= s["demos=5"]["recall_random_all"]
     assert q["plan_match"]["plan_match_all"] == 1.0  # the expert planner's S_hat is the expert plan
+    cov = q["tasks"][L2_TASK]["coverage"]["demos=5"]  # the dual library's coverage side, per task
+    assert set(cov) == {"picks", "gap", "filled", "dynamic_tasks"} and cov["filled"] <= cov["gap"]
+    assert 0 <= cov["picks"] <= 3 and cov["dynamic_tasks"] >= 1
     md = quality_markdown(q)
+    assert "Coverage-aware library (demos=5)" in md and f"| {L2_TASK} | 2 |" in md
     assert "| demos=5 | dual | 2 | 3 |" in md and "expert planner: S_hat is the expert plan" in md

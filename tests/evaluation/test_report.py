@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from dr_core.envs import task_names
 from dr_core.evaluation import EpisodeRow, summarize, to_markdown
 from dr_core.evaluation.reference import (
     DIFFERENT_BENCHMARK,
@@ -12,6 +13,8 @@ from dr_core.evaluation.reference import (
     reference_grid,
     reference_results,
 )
+
+L2_TASK = task_names("unseen_l2")[0]  # a Level-2 task of the registry
 
 
 def rows(method, task, seed, successes):
@@ -38,10 +41,10 @@ def test_means_over_episodes_then_std_over_seeds():
     data = (
         rows("m", "close_drawer", 0, [1, 1, 0, 0])  # L1: 50 %
         + rows("m", "close_drawer", 1, [1, 1, 1, 1])  # 100 %
-        + rows("m", "stack_cups", 0, [0, 0, 0, 0])  # L2: 0 %
-        + rows("m", "stack_cups", 1, [1, 0, 0, 0])  # 25 %
+        + rows("m", L2_TASK, 0, [0, 0, 0, 0])  # L2: 0 %
+        + rows("m", L2_TASK, 1, [1, 0, 0, 0])  # 25 %
     )
-    s = summarize(data, ("close_drawer", "stack_cups"), ["m"], seeds=2)["m"]
+    s = summarize(data, ("close_drawer", L2_TASK), ["m"], seeds=2)["m"]
     assert s["tasks"]["close_drawer"] == {"mean": 75.0, "std": 25.0, "per_seed": [50.0, 100.0], "episodes": 8}
     assert s["level1"]["mean"] == 75.0 and s["level2"]["mean"] == 12.5 and s["level2"]["std"] == 12.5
     # Overall: per seed the mean over tasks (25 %, 62.5 %), then mean and std over seeds.
@@ -50,11 +53,11 @@ def test_means_over_episodes_then_std_over_seeds():
 
 
 def test_markdown_is_laid_out_like_the_paper():
-    data = rows("m", "close_drawer", 0, [1, 0]) + rows("m", "stack_cups", 0, [1, 1])
+    data = rows("m", "close_drawer", 0, [1, 0]) + rows("m", L2_TASK, 0, [1, 1])
     report = {
-        "tasks": [{"name": "close_drawer", "level": 1}, {"name": "stack_cups", "level": 2}],
+        "tasks": [{"name": "close_drawer", "level": 1}, {"name": L2_TASK, "level": 2}],
         "methods": [{"name": "m", "value": "m"}],
-        "results": summarize(data, ("close_drawer", "stack_cups"), ["m"], seeds=1),
+        "results": summarize(data, ("close_drawer", L2_TASK), ["m"], seeds=1),
         "config": {"grid": "components", "predictor": "recompose", "planner": "expert", "seeds": 1,
                    "episodes": 2, "max_steps": None},
         "config_hash": "abc",
@@ -66,8 +69,10 @@ def test_markdown_is_laid_out_like_the_paper():
         "reference": [],
     }  # fmt: skip
     md = to_markdown(report)
-    assert "| Method | close_drawer | L-1 | stack_cups | L-2 | All |" in md
-    assert "| m | 50.0 | 50.0 ± 0.0 | 100.0 | 100.0 ± 0.0 | 75.0 ± 0.0 |" in md
+    from dr_core.evaluation.reference import abbreviation
+
+    assert f"| Method | Plan | close_drawer | L-1 | {abbreviation(L2_TASK)} | L-2 | All |" in md
+    assert "| m | **oracle plan** | 50.0 | 50.0 ± 0.0 | 100.0 | 100.0 ± 0.0 | 75.0 ± 0.0 |" in md
     assert "different benchmark" in md and "bs: 26.9 / 14.8 / 21.6" in md
     report["episodes_stored"] = {"m": 3}
     assert "**Partial run**: m 3/4 episodes stored; `dr eval --resume` finishes it." in to_markdown(report)

@@ -7,7 +7,10 @@ from dataclasses import replace
 
 import pytest
 
+from dr_core.envs import task_names  # noqa: E402
 from dr_core.evaluation import EvalError, RunStore, build_report, run_evaluation
+
+L2_TASK = task_names("unseen_l2")[0]  # a Level-2 task of the registry
 
 
 def table(run_dir):
@@ -49,7 +52,7 @@ def test_worker_processes_give_the_same_table(tmp_path, recompose_config):
 def test_recorded_replies_reproduce_the_table(tmp_path, shipped_copy, hashed_llm, recompose_config):
     cfg = replace(
         recompose_config,
-        tasks=("put_item_in_drawer",),
+        tasks=(L2_TASK,),
         seeds=1,
         episodes=1,
         max_steps=3,
@@ -60,8 +63,8 @@ def test_recorded_replies_reproduce_the_table(tmp_path, shipped_copy, hashed_llm
     run_evaluation(cfg, tmp_path / "a", llm=llm, progress=False)
     assert llm.calls >= 2
     replies = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a" / "llm").rglob("*.jsonl"))
-    assert [str(p) for p in replies] == ["llm/bs/put_item_in_drawer/000-s0.jsonl",
-                                         "llm/sa-icl/put_item_in_drawer/000-s0.jsonl"]  # fmt: skip
+    assert [str(p) for p in replies] == [f"llm/bs/{L2_TASK}/000-s0.jsonl",
+                                         f"llm/sa-icl/{L2_TASK}/000-s0.jsonl"]  # fmt: skip
     shutil.copytree(tmp_path / "a" / "llm", tmp_path / "b" / "llm")
     silent = hashed_llm(fail=True)
     run_evaluation(cfg, tmp_path / "b", llm=silent, record_mode="replay", progress=False)
@@ -70,7 +73,7 @@ def test_recorded_replies_reproduce_the_table(tmp_path, shipped_copy, hashed_llm
     ra, rb = build_report(tmp_path / "a"), build_report(tmp_path / "b")
     assert ra["results"] == rb["results"] and ra["config_hash"] == rb["config_hash"]
     with RunStore.open(tmp_path / "b") as store:
-        d = store.trace("sa-icl", "put_item_in_drawer", 0, 0)["decisions"][0]
+        d = store.trace("sa-icl", L2_TASK, 0, 0)["decisions"][0]
     assert d["llm"]["replayed"] is True and d["prompt"]["style"] == "skill_augmented"
 
 

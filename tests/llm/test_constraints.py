@@ -3,6 +3,7 @@ driving decoding with random logits over a real byte-level tokenizer."""
 
 from __future__ import annotations
 
+import json
 import random
 import re
 
@@ -136,12 +137,14 @@ def _tok():
     return mod.tiny_tokenizer()
 
 
-def _decode_randomly(constraint, tok, seed, max_steps=400):
+def _decode_randomly(constraint, tok, seed, max_steps=400, engine="masks"):
     torch = pytest.importorskip("torch")
-    from dr_core.llm import GrammarLogitsProcessor
+    from dr_core.llm.constraints import grammar_processor
 
+    if engine == "xgrammar":
+        pytest.importorskip("xgrammar")
     eos = tok.eos_token_id
-    proc = GrammarLogitsProcessor(constraint, tok, [eos], prompt_len=1)
+    proc = grammar_processor(constraint, tok, [eos], prompt_len=1, engine=engine)
     g = torch.Generator().manual_seed(seed)
     ids = torch.tensor([[eos]])
     for _ in range(max_steps):
@@ -153,20 +156,25 @@ def _decode_randomly(constraint, tok, seed, max_steps=400):
     return tok.decode(ids[0, 1:].tolist())
 
 
+ENGINES = ["masks", "xgrammar"]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("seed", range(5))
-def test_random_logits_still_give_valid_actions(seed):
+def test_random_logits_still_give_valid_actions(seed, engine):
     tok = _tok()
     c = ActionListConstraint(max_actions=3)
-    text = _decode_randomly(c, tok, seed)
+    text = _decode_randomly(c, tok, seed, engine=engine)
     assert 1 <= len(c.validate(text)) <= 3, text
     assert c.automaton().matches(text)
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("seed", range(3))
-def test_random_logits_still_give_valid_plans(seed):
+def test_random_logits_still_give_valid_plans(seed, engine):
     tok = _tok()
     c = SkillPlanConstraint(objects=["red_block", "plate", "drawer-2"], max_steps=4)
-    labels = c.validate(_decode_randomly(c, tok, seed))
+    labels = c.validate(_decode_randomly(c, tok, seed, engine=engine))
     assert 1 <= len(labels) <= 4
     assert all(o in ("red_block", "plate", "drawer-2") for lab in labels for o in lab.objects)
 
@@ -223,3 +231,146 @@ def test_two_object_labels_name_two_different_objects():
     assert many.automaton().matches("Place[o1, o1]")  # the grammar allows it, validation does not
     with pytest.raises(ConstraintViolation, match="names 'o1' twice"):
         many.validate("Place[o1, o1]")
+
+
+# -- the JSON-schema form and the compliance check -------------------------------------------------
+
+
+def test_action_schema_accepts_exactly_the_valid_lists():
+    jsonschema = pytest.importorskip("jsonschema")
+    c = ActionListConstraint(max_actions=2, upper=ActionCodec(voxels=50).upper)
+    schema = c.json_schema()
+    jsonschema.Draft202012Validator.check_schema(schema)
+    ok = [[[49, 0, 3, 71, 0, 36, 1]], [[0] * 7, [1, 2, 3, 4, 5, 6, 0]]]
+    bad = [[], [[50, 0, 3, 71, 0, 36, 1]], [[1, 0, 3, 72, 0, 36, 1]], [[1, 0, 3, 7, 0, 36, 2]]]
+    bad += [[[1, 2, 3, 4, 5, 6]], [[1, 2, 3, 4, 5, 6, 1, 1]], [[0] * 7] * 3, [[1.5, 0, 0, 0, 0, 0, 0]]]
+    for v in ok:
+        jsonschema.validate(v, schema)
+        assert c.validate(json.dumps(v)) == tuple(map(tuple, v)) and c.complies(json.dumps(v, indent=2))
+    for v in bad:
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(v, schema)
+        assert not c.complies(json.dumps(v))
+
+
+def test_plan_schema_holds_each_string_to_the_label_grammar():
+    jsonschema = pytest.importorskip("jsonschema")
+    c = SkillPlanConstraint(objects=["red_block", "plate"], max_steps=3)
+    schema = c.json_schema()
+    jsonschema.Draft202012Validator.check_schema(schema)
+    good = ["Reach[red_block]", "Grasp[red_block]", "Place[red_block, plate]"]
+    jsonschema.validate(good, schema)
+    text = json.dumps(good)
+    assert [str(x) for x in c.validate(text)] == good and c.complies(text)
+    for bad in (["Place[red_block, red_block]"], ["Grasp[cup]"], ["Fly[plate]"], ["x Grasp[plate]"],
+                ["Grasp[plate] x"], good + ["Release[red_block]"], []):  # fmt: skip
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(bad, schema)
+        assert not c.complies(json.dumps(bad))
+    with pytest.raises(ConstraintViolation, match="not in the scene"):
+        c.validate('["Grasp[cup]"]')
+
+
+def test_label_schema_and_its_json_reply():
+    c = SkillLabelConstraint(objects=["cup", "plate"])
+    assert c.json_schema()["pattern"].startswith("^(") and c.json_schema()["pattern"].endswith(")$")
+    assert str(c.validate('"Grasp[cup]"')) == "Grasp[cup]" and c.complies('"Grasp[cup]"')
+    assert not c.complies('"Grasp[bowl]"')
+
+
+def test_complies_is_strict_where_validate_is_lenient():
+    c = ActionListConstraint(max_actions=2)
+    prose = "Sure! [[1, 2, 3, 4, 5, 6, 1]]"
+    assert c.validate(prose) and not c.complies(prose)
+    assert not c.complies("```json\n[[1, 2, 3, 4, 5, 6, 1]]\n```")
+    assert c.complies("[[1,2,3,4,5,6,1]]") and c.complies("[ [1, 2, 3, 4, 5, 6, 1] ]\n")
+    assert c.complies("[[1, 2, 3,", partial=True) and not c.complies("[[1, 2, 3,")
+    assert not c.complies("Sure", partial=True)
+
+
+def test_equal_constraints_share_one_automaton():
+    a, b = ActionListConstraint(max_actions=3), ActionListConstraint(max_actions=3)
+    assert a.automaton() is b.automaton() and a.automaton() is not ActionListConstraint().automaton()
+
+
+# -- choosing the local engine ---------------------------------------------------------------------
+
+
+def test_grammar_engine_choice(monkeypatch):
+    from dr_core.llm.constraints import (
+        GRAMMAR_ENGINE_ENV,
+        GrammarLogitsProcessor,
+        NumpyGrammarProcessor,
+        grammar_engine,
+        grammar_processor,
+    )
+
+    monkeypatch.delenv(GRAMMAR_ENGINE_ENV, raising=False)
+    assert grammar_engine() == "masks"
+    monkeypatch.setenv(GRAMMAR_ENGINE_ENV, "XGrammar")
+    assert grammar_engine() == "xgrammar" and grammar_engine("masks") == "masks"
+    monkeypatch.setenv(GRAMMAR_ENGINE_ENV, "outlines")
+    with pytest.raises(LLMConfigError, match="valid: masks, xgrammar"):
+        grammar_engine()
+    tok, c = _tok(), ActionListConstraint()
+    assert type(grammar_processor(c, tok, [tok.eos_token_id], 0, engine="masks")) is GrammarLogitsProcessor
+    p = grammar_processor(c, tok, [tok.eos_token_id], 0, scores="numpy", engine="masks")
+    assert type(p) is NumpyGrammarProcessor
+    with pytest.raises(LLMConfigError, match="'torch' or 'numpy'"):
+        grammar_processor(c, tok, [tok.eos_token_id], 0, scores="jax", engine="masks")
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_both_engines_allow_the_same_tokens(engine):
+    # Along one valid reply, xgrammar's mask and the hand-written one allow the same tokens
+    # (no budget: the hand-written masks only differ near the token limit).
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("xgrammar")
+    from dr_core.llm.constraints import grammar_processor
+
+    tok = _tok()
+    c = SkillPlanConstraint(objects=["red_block", "plate"], max_steps=3)
+    reply = tok("Reach[red_block], Place[red_block, plate]", add_special_tokens=False)["input_ids"]
+    procs = {e: grammar_processor(c, tok, [tok.eos_token_id], 0, engine=e) for e in ENGINES}
+    for k in range(len(reply) + 1):
+        ids = torch.tensor([reply[:k]], dtype=torch.long)
+        allowed = {e: set(torch.nonzero(p(ids, torch.zeros(1, len(tok)))[0] == 0).flatten().tolist())
+                   for e, p in procs.items()}  # fmt: skip
+        assert allowed["masks"] == allowed["xgrammar"], k
+        assert k == len(reply) or reply[k] in allowed[engine]
+    assert tok.eos_token_id in allowed["xgrammar"]  # the plan is complete: it may end
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_both_engines_drive_llama_cpp(llama_embedded, engine):
+    if engine == "xgrammar":
+        pytest.importorskip("xgrammar")
+    import llama_cpp
+
+    from dr_core.llm.constraints import grammar_processor
+
+    loaded = llama_embedded.loaded()
+    llm = loaded.llm
+    con = ActionListConstraint(max_actions=1)
+    tokens = llm.tokenize(b"Robot actions for: pick up the cube at [30, 60, 3].\nActions: ", add_bos=True)
+    with loaded.lock:
+        llm.reset()
+        proc = grammar_processor(con, loaded.vocab, [llm.token_eos()], len(tokens), 40, scores="numpy",
+                                 engine=engine)  # fmt: skip
+        out = llm.create_completion(tokens, max_tokens=40, temperature=0.0, top_k=0, min_p=0.0,
+                                    logits_processor=llama_cpp.LogitsProcessorList([proc]))  # fmt: skip
+        llm.reset()
+    text = out["choices"][0]["text"]
+    assert con.complies(text) and len(con.validate(text)) == 1, text
+
+
+def test_the_transformers_backend_takes_the_engine_from_the_environment(tiny_llama_dir, monkeypatch):
+    pytest.importorskip("xgrammar")
+    from dr_core.llm import GenerationSettings, make_llm, system_user
+    from dr_core.llm.constraints import GRAMMAR_ENGINE_ENV
+
+    monkeypatch.setenv(GRAMMAR_ENGINE_ENV, "xgrammar")
+    c = make_llm(f"transformers:{tiny_llama_dir}", device="cpu", prefix_cache=False)
+    r = c.complete(system_user("sys", "act"), GenerationSettings(max_new_tokens=200, temperature=1.0, seed=3),
+                   ActionListConstraint(max_actions=2))  # fmt: skip
+    assert r.attempts == 1 and 1 <= len(r.value) <= 2

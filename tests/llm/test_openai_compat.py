@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import json
 import socket
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,10 +20,18 @@ from dr_core.llm import (
     LLMConnectionError,
     LLMServerError,
     LLMTimeoutError,
+    SkillPlanConstraint,
     make_llm,
     system_user,
 )
-from dr_core.llm.openai_compat import ENV_API_KEY, ENV_BASE_URL, ENV_MODEL, OpenAICompatClient
+from dr_core.llm.openai_compat import (
+    ENV_API_KEY,
+    ENV_BASE_URL,
+    ENV_MODEL,
+    OpenAICompatClient,
+    detected_mode,
+    guided_fields,
+)
 
 RECORDED = Path(__file__).resolve().parents[1] / "fixtures" / "recorded"
 REC = json.loads((RECORDED / "openai_replies.json").read_text(encoding="utf-8"))
@@ -54,30 +63,34 @@ def test_reply_fields_and_request_body(stub):
     assert "structured_outputs" not in body and "guided_regex" not in body  # no constraint, no guide
 
 
-def test_constrained_request_sends_structured_outputs_regex(stub):
+def test_constrained_request_sends_a_json_schema_response_format_first(stub):
     s = stub([{"body": REC["actions_ok"]}])
     con = ActionListConstraint(max_actions=10)
     c = client(s.url).complete(MSGS, None, con)
     assert c.value == ((52, 41, 12, 36, 18, 36, 1), (52, 41, 5, 36, 18, 36, 0))
-    assert c.guided == "structured_outputs"
-    assert s.requests[0]["body"]["structured_outputs"] == {"regex": con.regex}
+    assert c.guided == "json_schema"
+    rf = s.requests[0]["body"]["response_format"]
+    assert rf == {"type": "json_schema", "json_schema": {"name": "action_list", "schema": con.json_schema(),
+                                                         "strict": True}}  # fmt: skip
+    assert "structured_outputs" not in s.requests[0]["body"] and "grammar" not in s.requests[0]["body"]
 
 
 def test_auto_guided_falls_back_when_the_server_rejects_the_field(stub):
     s = stub(
         [
-            {"status": 400, "body": REC["vllm_bad_request_unknown_field"]},  # structured_outputs refused
-            {"body": REC["actions_ok"]},  # guided_regex accepted
+            {"status": 400, "body": REC["vllm_bad_request_unknown_field"]},  # json_schema refused
+            {"body": REC["actions_ok"]},  # json_object accepted
             {"body": REC["actions_ok"]},
         ]
     )
     cl = client(s.url)
     con = ActionListConstraint()
     c = cl.complete(MSGS, None, con)
-    assert c.guided == "guided_regex" and c.value
-    assert "guided_regex" in s.requests[1]["body"]
+    assert c.guided == "grammar" and c.value
+    assert s.requests[1]["body"]["grammar"] == con.gbnf and "response_format" not in s.requests[1]["body"]
+    assert cl.probes[0][0] == "json_schema" and "HTTP 400" in cl.probes[0][1]
     cl.complete(MSGS, None, con)  # the mode that worked is remembered: one request, no retry
-    assert len(s.requests) == 3 and "guided_regex" in s.requests[2]["body"]
+    assert len(s.requests) == 3 and "grammar" in s.requests[2]["body"]
 
 
 def test_guided_off_validates_and_retries_with_the_error_fed_back(stub):
@@ -170,7 +183,132 @@ def test_configuration_errors(monkeypatch):
         OpenAICompatClient(model="m")
     with pytest.raises(LLMConfigError, match=ENV_MODEL):
         OpenAICompatClient(base_url="http://127.0.0.1:1/v1")
-    with pytest.raises(LLMConfigError, match="auto, structured_outputs, guided_regex, off"):
+    with pytest.raises(LLMConfigError, match="auto, json_schema, grammar, json_object, structured_outputs"):
         OpenAICompatClient(base_url="http://x/v1", model="m", guided="json")
     with pytest.raises(LLMConfigError, match="http:// or https://"):
         OpenAICompatClient(base_url="127.0.0.1:8000", model="m")
+
+
+# -- structured outputs: which form each kind of server gets ------------------------------------
+
+ACTIONS_JSON = "[[52, 41, 12, 36, 18, 36, 1],\n [52, 41, 5, 36, 18, 36, 0]]"
+ACTIONS_PLAIN = "[[52, 41, 12, 36, 18, 36, 1], [52, 41, 5, 36, 18, 36, 0]]"
+ACTIONS = ((52, 41, 12, 36, 18, 36, 1), (52, 41, 5, 36, 18, 36, 0))
+PLAN_JSON = '["Reach[red_block]", "Grasp[red_block]", "Place[red_block, plate]"]'
+PLAN_PLAIN = "Reach[red_block], Grasp[red_block], Place[red_block, plate]"
+
+# (what the server enforces, what it refuses with an HTTP error) -> the form "auto" settles on
+# and the requests it takes to find it. Fields outside both sets are silently ignored.
+SERVERS = {
+    "openai-style (LM Studio, Ollama, llama-server)": ({"json_schema"}, set(), "json_schema", 1),
+    "llama-cpp-python server": ({"json_object", "grammar"}, {"json_schema"}, "grammar", 2),
+    "json_object schema only": ({"json_object"}, set(), "json_object", 3),
+    "vllm fields only": ({"structured_outputs", "guided_regex"}, set(), "structured_outputs", 4),
+    "older vllm": ({"guided_regex"}, {"structured_outputs"}, "guided_regex", 5),
+}
+
+
+@pytest.fixture
+def structured(stub):
+    """``structured(**kw)`` -> a started StructuredServer (stopped after the test)."""
+    pytest.importorskip("jsonschema")
+    mod = sys.modules["openai_stub"]  # loaded by the stub fixture (the tests tree is no package)
+    servers = []
+
+    def start(**kw):
+        s = mod.StructuredServer(**kw).__enter__()
+        servers.append(s)
+        return s
+
+    yield start
+    for s in servers:
+        s.__exit__(None, None, None)
+
+
+def plan_constraint():
+    return SkillPlanConstraint(objects=["red_block", "plate"], max_steps=5)
+
+
+@pytest.mark.parametrize("server", list(SERVERS))
+@pytest.mark.parametrize("kind", ["actions", "plan"])
+def test_auto_finds_the_form_each_server_enforces(structured, server, kind):
+    honours, rejects, mode, n_requests = SERVERS[server]
+    if kind == "actions":
+        con, json_reply, plain_reply, value = (
+            ActionListConstraint(max_actions=4),
+            ACTIONS_JSON,
+            ACTIONS_PLAIN,
+            ACTIONS,
+        )
+    else:
+        con, json_reply, plain_reply = plan_constraint(), PLAN_JSON, PLAN_PLAIN
+        value = tuple(SkillPlanConstraint(objects=["red_block", "plate"]).validate(PLAN_PLAIN))
+    s = structured(honours=honours, rejects=rejects, json_reply=json_reply, plain_reply=plain_reply)
+    cl = client(s.url)
+    c = cl.complete(MSGS, None, con)
+    assert (c.guided, c.value, c.attempts) == (mode, value, 1)
+    assert len(s.requests) == n_requests and s.modes[-1] == mode
+    assert [m for m, _ in cl.probes] == list(s.modes[:-1])  # every form passed over is reported
+    assert detected_mode(s.url, cl.model, con.name) == mode
+    # Remembered per server: a new client of the same server asks with that form at once.
+    c2 = client(s.url).complete(MSGS, None, con)
+    assert c2.guided == mode and len(s.requests) == n_requests + 1 and s.modes[-1] == mode
+
+
+def test_a_server_that_enforces_nothing_ends_on_validate_and_retry(structured):
+    s = structured(honours=set(), json_reply="", plain_reply="", free_reply="Sure! " + ACTIONS_PLAIN)
+    cl = client(s.url)
+    c = cl.complete(MSGS, None, ActionListConstraint())
+    assert c.guided is None and c.value == ACTIONS  # the lenient parser still reads it
+    assert s.modes == ["json_schema", "grammar", "json_object", "structured_outputs", "guided_regex", "off"]
+    assert all(outcome.startswith("ignored") for _, outcome in cl.probes)
+    assert detected_mode(s.url, cl.model, "action_list") == "off"
+    client(s.url).complete(MSGS, None, ActionListConstraint())
+    assert s.modes[-1] == "off" and len(s.modes) == 7
+
+
+def test_a_reply_cut_off_by_the_token_limit_still_shows_the_form_is_honoured(stub, chat_reply):
+    cut = chat_reply("[[52, 41, 12, 36, 18")
+    cut["choices"][0]["finish_reason"] = "length"
+    s = stub([{"body": cut}, {"body": chat_reply(ACTIONS_PLAIN)}])
+    c = client(s.url).complete(MSGS, None, ActionListConstraint())
+    # The start of a valid reply: json_schema was honoured, kept, and the retry used it again.
+    assert c.guided == "json_schema" and c.attempts == 2 and c.value == ACTIONS
+    assert [r["body"]["response_format"]["type"] for r in s.requests] == ["json_schema", "json_schema"]
+
+
+def test_prose_around_a_list_does_not_count_as_honoured(stub, chat_reply):
+    s = stub([{"body": chat_reply("Sure! " + ACTIONS_PLAIN)}, {"body": chat_reply(ACTIONS_PLAIN)}])
+    c = client(s.url).complete(MSGS, None, ActionListConstraint())
+    assert c.guided == "grammar" and len(s.requests) == 2
+
+
+def test_a_fixed_mode_sends_only_its_own_field(stub, chat_reply):
+    s = stub([{"body": chat_reply(PLAN_PLAIN)}])
+    con = plan_constraint()
+    c = client(s.url, guided="grammar").complete(MSGS, None, con)
+    assert c.guided == "grammar" and [str(x) for x in c.value][0] == "Reach[red_block]"
+    body = s.requests[0]["body"]
+    assert body["grammar"] == con.gbnf and body["grammar"].startswith("root ::= ")
+    assert "response_format" not in body and "structured_outputs" not in body
+
+
+def test_guided_fields_of_every_mode():
+    con = plan_constraint()
+    assert guided_fields("off", con) == {}
+    assert guided_fields("json_object", con)["response_format"]["schema"]["items"]["pattern"].startswith("^(")
+    assert guided_fields("structured_outputs", con) == {"structured_outputs": {"regex": con.regex}}
+    assert guided_fields("guided_regex", con) == {"guided_regex": con.regex}
+
+    class RegexOnly:  # a constraint with a regex but no schema or GBNF: those forms are skipped
+        name, regex = "regex_only", "a+"
+
+    assert guided_fields("json_schema", RegexOnly()) == {} and guided_fields("grammar", RegexOnly()) == {}
+
+
+def test_a_probe_refused_with_http_500_is_not_retried(structured):
+    # llama-cpp-python's server answers its request validation errors with HTTP 500.
+    s = structured(honours={"grammar"}, rejects={"json_schema"}, reject_status=500,
+                   json_reply="", plain_reply=ACTIONS_PLAIN)  # fmt: skip
+    c = client(s.url, http_retries=2, retry_backoff_s=5.0).complete(MSGS, None, ActionListConstraint())
+    assert c.guided == "grammar" and s.modes == ["json_schema", "grammar"]

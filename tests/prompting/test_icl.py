@@ -52,15 +52,47 @@ def test_skill_augmented_prompt_layout(pick_place_demo):
     assert p.user.startswith(p.demo_block)  # the demo block is a stable prefix across steps
 
 
-def test_xicm_baseline_has_no_skills(pick_place_demo):
+def test_xicm_style_is_x_icms_exact_strings(pick_place_demo):
     ex = PromptExample.from_demo(pick_place_demo, CODEC, require_skills=False)
-    q = PromptQuery(instruction="do it", observation="{}, gripper: open", plan=("Reach[a]",))
-    p = build_prompt([ex], q, CODEC, style="xicm")
-    assert "Grasp[" not in p.user and "plan:" not in p.user
+    q = PromptQuery(
+        instruction="put the cup in the bin",
+        observation="(unused by X-ICM)",
+        plan=("Reach[a]",),
+        objects={"bin": [60, 30, 1], "cup": [52, 40, 3]},
+    )
+    p = build_prompt([ex, ex], q, CODEC, style="xicm")
+    # X-ICM's crosstask_icl_agent.py system prompt, verbatim
+    assert p.system.startswith("You are a Franka Panda robot with a parallel gripper. We provide you")
+    assert p.system.endswith("that match the trends in the demos. Do not output anything else.")
     demo = p.sections[1].text
-    assert demo.startswith("Demonstration 1\n[put the red block in the bin, {")
-    assert demo.count("[") - demo.count("[[") > 4
-    assert p.sections[-1].text == "New task\n[do it, {}, gripper: open] >"
+    scene = ", ".join(
+        f"'{n}': [{', '.join(map(str, CODEC.voxelize([s.position])[0]))}]"
+        for n, s in sorted(pick_place_demo.keyframes[0].scene.items())
+    )
+    acts = ", ".join("[" + ", ".join(map(str, kf.action.discrete)) + "]" for kf in pick_place_demo.segments)
+    assert demo == f"['instruction': put the red block in the bin, {{{scene}}}]>[{acts}], "
+    query = "['instruction': put the cup in the bin, {'bin': [60, 30, 1], 'cup': [52, 40, 3]}]>"
+    assert p.sections[-1].text == query
+    # one run-on user string: demo, demo, query (no headers, no gripper, no plan, no ranges)
+    assert p.user == demo + demo + query
+    assert "Grasp[" not in p.user and "gripper" not in p.user and "Demonstration" not in p.user
+    assert p.num_demos == 2 and p.to_dict()["num_demos"] == 2
+
+
+def test_xicm_style_needs_object_voxels(pick_place_demo):
+    ex = PromptExample.from_demo(pick_place_demo, CODEC, require_skills=False)
+    with pytest.raises(PromptError, match="object voxels"):
+        build_prompt([ex], PromptQuery(instruction="x", observation="{}"), CODEC, style="xicm")
+
+
+def test_demo_actions_follow_the_codecs_rotation_rounding(pick_place_demo):
+    floor = PromptExample.from_demo(pick_place_demo, CODEC)
+    rnd = PromptExample.from_demo(pick_place_demo, CODEC.with_rounding("round"))
+    assert floor.actions == tuple(kf.action.discrete for kf in pick_place_demo.segments)
+    assert rnd.actions == tuple(
+        CODEC.with_rounding("round").encode(kf.action.position, kf.action.quat_wxyz, kf.action.gripper_open)
+        for kf in pick_place_demo.segments
+    )
 
 
 def test_deterministic_and_token_counts(pick_place_demo):

@@ -116,7 +116,9 @@ def test_the_library_folder_may_be_served(ws):
     from ui.context import UIContext
 
     ctx = UIContext(ws=ws)
-    assert str(ws.root) in launch_kwargs(ctx)["allowed_paths"]
+    allowed = launch_kwargs(ctx)["allowed_paths"]
+    # Only the image folder, never the folder holding library.db (see tests/security).
+    assert str(ws.root.resolve() / "images") in allowed and str(ws.root) not in allowed
 
 
 def test_one_live_rollout_at_a_time_in_the_shared_3d_view(ws):
@@ -145,7 +147,10 @@ def test_one_live_rollout_at_a_time_in_the_shared_3d_view(ws):
 def test_rlbench_import_through_the_dashboard(client, tmp_path):
     from dr_core.importers.rlbench_fixture import write_dataset
 
-    c, _ = client
+    from ui.access import AccessPolicy
+
+    c, ctx = client
+    ctx.access = AccessPolicy.make(login=False, data_roots=[tmp_path])  # as --data-root
     write_dataset(tmp_path / "rlbench", episodes=1)
     summary = c.predict(str(tmp_path / "rlbench"), str(tmp_path / "imported"), "", api_name="/import_rlbench")
     assert "written to" in summary and (tmp_path / "imported" / "library.db").exists()

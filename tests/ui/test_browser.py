@@ -187,3 +187,43 @@ def test_label_edit_persists_and_rollout_runs(server, browser, tmp_path):
     open_tab(d, "Settings")
     time.sleep(1)
     shot(d, tmp_path, "settings")
+
+
+def test_library_tab_shows_the_rlbench_cameras_at_a_keyframe(server, browser, tmp_path):
+    """The keyframe view shows the display render of the chosen camera and a strip of all five;
+    the screenshot (library_keyframe.png) shows the objects and the gripper mid-task."""
+    from PIL import Image
+
+    url, _ = server
+    d = browser
+    wait = WebDriverWait(d, 60)
+    d.get(url)
+    wait.until(lambda drv: "valid" in text_of(drv, "#label-verdict"))
+
+    def src() -> str:
+        imgs = d.find_elements(By.CSS_SELECTOR, "#kf-image img")
+        return imgs[0].get_attribute("src") if imgs else ""
+
+    def pick_camera(name: str) -> None:
+        for label in d.find_elements(By.CSS_SELECTOR, "#kf-camera label"):
+            if label.text.strip() == name:
+                label.click()
+        wait.until(lambda drv: f"{name}_display" in src())
+
+    d.find_element(By.ID, "kf-next").click()  # keyframe 2: the arm at the object
+    wait.until(lambda drv: len(drv.find_elements(By.CSS_SELECTOR, "#kf-views img")) >= 5)
+    wait.until(lambda drv: "front_display" in src())
+    pick_camera("left_shoulder")  # beside the arm: the gripper and the objects, unoccluded
+    time.sleep(1)
+    d.find_element(By.ID, "kf-image").screenshot(str(tmp_path / "library_keyframe.png"))
+    shot(d, tmp_path, "library_cameras")
+    out = os.environ.get("DR_SCREENSHOT_DIR")
+    if out:
+        shutil.copy(tmp_path / "library_keyframe.png", Path(out) / "library_keyframe.png")
+    with Image.open(tmp_path / "library_keyframe.png") as im:
+        px = im.convert("RGB")
+        assert min(px.size) >= 250  # the display render, not the 128 px feature image
+        colours = px.quantize(32).getcolors()
+        assert len(colours) >= 8  # table, robot, objects: not a blank or single-colour frame
+
+    pick_camera("overhead")

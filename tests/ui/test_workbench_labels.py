@@ -38,8 +38,25 @@ def test_demo_view_has_images_labels_and_actions(ws):
     view = wb.demo_view(ws, d.id)
     assert len(view.frames) == d.num_segments + 1
     assert view.frames[0].label == "" and view.frames[1].label == str(d.skills[0])
-    assert all(f.image and f.image.endswith(".png") for f in view.frames)
+    assert all(f.image and f.image.endswith((".png", ".webp", ".jpg")) for f in view.frames)
     assert json.loads(view.frames[1].action) == list(d.keyframes[1].action.discrete)
+
+
+def test_demo_view_shows_every_camera_with_display_renders_first(ws):
+    from pathlib import Path
+
+    from ui.tabs import library as tab
+
+    demo_id = ws.demos()[0].id
+    f = wb.demo_view(ws, demo_id).frames[1]
+    cams = [c for c, _ in f.views]
+    assert cams[:5] == list(wb.CAMERA_ORDER)  # the shipped library stores RLBench's five cameras
+    assert all(Path(p).is_file() for _, p in f.views)
+    assert f.image == dict(f.views)["front"] and f.image.endswith("_display.webp")
+    image, gallery = tab.camera_views(type("Ctx", (), {"ws": ws})(), {"demo_id": demo_id}, 1, "wrist")
+    assert image == dict(f.views)["wrist"] and [c for _, c in gallery] == cams
+    # A library without display renders shows the feature images.
+    assert wb.camera_views({"front": Path("/x/kf000_front.webp")}) == (("front", "/x/kf000_front.webp"),)
 
 
 def test_live_validation_names_the_problem(ws):

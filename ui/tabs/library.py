@@ -67,6 +67,18 @@ def keyframe(ctx: UIContext, state: dict[str, Any], k: int) -> tuple[str | None,
     return f.image, f.label, info, msg
 
 
+def camera_views(
+    ctx: UIContext, state: dict[str, Any], k: int, camera: str = "front"
+) -> tuple[str | None, list[tuple[str, str]]]:
+    """(image of ``camera`` at keyframe k, every camera's image of keyframe k as gallery items)."""
+    if not state:
+        return None, []
+    view = wb.demo_view(ctx.ws, state["demo_id"])
+    f = view.frames[int(max(0, min(k, len(view.frames) - 1)))]
+    views = dict(f.views)
+    return views.get(camera) or f.image, [(path, cam) for cam, path in f.views]
+
+
 def check(ctx: UIContext, state: dict[str, Any], text: str) -> str:
     if not state or state.get("k", 0) == 0:
         return "select a segment (keyframe 1..K) to edit its label"
@@ -160,7 +172,8 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
     strip = gr.Gallery(label="keyframes", columns=8, height=170, allow_preview=False, elem_id="filmstrip")
     with gr.Row():
         with gr.Column(scale=2):
-            image = gr.Image(label="keyframe", height=260, interactive=False)
+            image = gr.Image(label="keyframe", height=300, interactive=False, elem_id="kf-image")
+            camera = gr.Radio(list(wb.CAMERA_ORDER), value="front", label="camera", elem_id="kf-camera")
         with gr.Column(scale=3):
             with gr.Row():
                 prev_kf = gr.Button("◀ keyframe (←)", elem_id="kf-prev", size="sm")
@@ -179,6 +192,9 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
                 flag_c = gr.Checkbox(label="flag this demo")
                 flag_note = gr.Textbox(label="flag note", scale=3)
                 flag_b = gr.Button("Set flag", size="sm")
+    views = gr.Gallery(
+        label="all cameras at this keyframe", columns=5, height=230, allow_preview=False, elem_id="kf-views"
+    )
     with gr.Row():
         export_b = gr.Button("Export labels (JSON)")
         export_f = gr.File(label="labels.json")
@@ -216,6 +232,13 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
         [state, scrub],
         [image, label, info, verdict],
         api_name="keyframe",
+    )
+    # The chosen camera's view replaces the front image; the gallery shows all five.
+    scrub.change(
+        ui_handler(lambda st, k, cam: camera_views(ctx, st, k, cam)), [state, scrub, camera], [image, views]
+    )
+    camera.change(
+        ui_handler(lambda st, k, cam: camera_views(ctx, st, k, cam)), [state, scrub, camera], [image, views]
     )
     prev_kf.click(lambda k: max(0, int(k) - 1), scrub, scrub)
     next_kf.click(lambda k, st: int(k) + 1 if st else k, [scrub, state], scrub)

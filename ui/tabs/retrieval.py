@@ -23,8 +23,13 @@ def load(ctx: UIContext, s: wb.RetrievalSession, task: str, seed: float, variati
 
 
 def plan(ctx: UIContext, s: wb.RetrievalSession):
+    from dr_core.predictors import plan_source_label
+
     text = wb.run_planner(ctx.ws, s)
-    return s, text, f"plan from the {s.plan_source} planner"
+    label = plan_source_label(s.plan_source)
+    if s.plan_source == "expert":
+        return s, text, f"**{label}**: the expert's own labels for this episode (an oracle, not a planner)"
+    return s, text, f"plan from the {label}"
 
 
 def use_plan(ctx: UIContext, s: wb.RetrievalSession, text: str):

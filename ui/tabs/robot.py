@@ -4,6 +4,7 @@ import gradio as gr
 
 from dr_core.workbench import importing
 from dr_core.workbench import robot as wb
+from ui.access import policy_of
 from ui.context import UIContext
 from ui.errors import ui_handler
 
@@ -43,6 +44,7 @@ def build(ctx: UIContext) -> None:
     timer = gr.Timer(1.0, active=False)
 
     def _connect(s, ip_, dry_):
+        policy_of(ctx).check_robot_ip(ip_)  # no login: only --robot-ip addresses
         return s, wb.connect(s, ip_, dry_, ctx.auth_enabled), wb.log_rows(s), gr.Timer(active=True)
 
     def _preview(s, text):
@@ -81,8 +83,14 @@ def build(ctx: UIContext) -> None:
         tasks = gr.Textbox(label="tasks (empty: all)")
         import_b = gr.Button("Import", elem_id="import-run")
     summary = gr.Textbox(label="import report", lines=6, elem_id="import-summary")
+    def _import(src_, out_, tasks_):
+        policy = policy_of(ctx)  # no login: only folders under the library or a --data-root
+        policy.check_path(src_, "RLBench folder")
+        policy.check_path(out_, "library folder")
+        return importing.import_rlbench_folder(src_, out_, tasks_)[0]
+
     import_b.click(
-        ui_handler(lambda a, b, c: importing.import_rlbench_folder(a, b, c)[0]),
+        ui_handler(_import),
         [src, out, tasks],
         summary,
         api_name="import_rlbench",

@@ -21,6 +21,13 @@ def available_envs() -> list[str]:
     return envs
 
 
+def _variation(value: Any) -> int | None:
+    """The variation field: empty (or -1) means the one the seed draws."""
+    if value is None or value == "" or int(value) < 0:
+        return None
+    return int(value)
+
+
 def start(
     ctx: UIContext,
     job: RolloutJob | None,
@@ -30,6 +37,7 @@ def start(
     max_steps: float,
     demo_paths: bool,
     env: str = "mujoco",
+    variation: float | None = None,
 ):
     if job is not None and job.running:
         raise gr.Error("a rollout is already running in this session; stop it first")
@@ -37,9 +45,16 @@ def start(
         raise gr.Error("rollouts are not available: the app was started without a rollout runner")
     kind, _, ablation = predictor.partition("/")
     new = ctx.runner.start(
-        task, int(seed), kind, ablation or "sa-icl", int(max_steps) or None, bool(demo_paths), env or "mujoco"
+        task,
+        int(seed),
+        kind,
+        ablation or "sa-icl",
+        int(max_steps) or None,
+        bool(demo_paths),
+        env or "mujoco",
+        variation=_variation(variation),
     )
-    return new, "starting…", [], [], gr.Timer(active=True)
+    return new, new.header(), "starting…", [], [], gr.Timer(active=True)
 
 
 def poll(ctx: UIContext, job: RolloutJob | None):
@@ -99,12 +114,20 @@ def build(ctx: UIContext) -> None:
             label="predictor",
             info="recompose needs no LLM; icl/* use the configured LLM",
         )
+        variation = gr.Number(
+            -1,
+            precision=0,
+            label="variation (-1: the seed's)",
+            info="which variant of the task (e.g. which block); the oracle plan follows it",
+            elem_id="ro-variation",
+        )
         max_steps = gr.Number(0, precision=0, label="step limit (0: the task's)", elem_id="ro-max-steps")
         demo_paths = gr.Checkbox(label="show retrieved demos' paths")
     with gr.Row():
         run_b = gr.Button("Run", variant="primary", elem_id="ro-run")
         stop_b = gr.Button("Stop", variant="stop", elem_id="ro-stop")
     view = gr.HTML(iframe(ctx.viser_url), elem_id="ro-view")
+    header = gr.Markdown("", elem_id="ro-instruction")
     progress = gr.Markdown("no rollout yet", elem_id="ro-progress")
     steps = gr.Dataframe(headers=STEP_COLUMNS, interactive=False, label="steps", elem_id="ro-steps")
     cams = gr.Gallery(
@@ -120,15 +143,15 @@ def build(ctx: UIContext) -> None:
     timer = gr.Timer(0.5, active=False)
 
     run_b.click(
-        ui_handler(lambda j, t, s, p, m, d, e: start(ctx, j, t, s, p, m, d, e)),
-        [job, task, seed, predictor, max_steps, demo_paths, env],
-        [job, progress, steps, cams, timer],
+        ui_handler(lambda j, t, s, p, m, d, e, v: start(ctx, j, t, s, p, m, d, e, v)),
+        [job, task, seed, predictor, max_steps, demo_paths, env, variation],
+        [job, header, progress, steps, cams, timer],
         api_name="start_rollout",
     )
     timer.tick(
-        ui_handler(lambda j: poll(ctx, j)),
+        ui_handler(lambda j: (*poll(ctx, j), j.header() if j is not None else "")),
         job,
-        [progress, steps, cams, timer, slider],
+        [progress, steps, cams, timer, slider, header],
         api_name="poll_rollout",
     )
     stop_b.click(stop, job, progress, api_name="stop_rollout")

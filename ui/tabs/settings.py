@@ -4,15 +4,23 @@ import gradio as gr
 
 from dr_core.config import RetrievalConfig
 from dr_core.workspace import PLANNERS, BackendConfig
+from ui.access import policy_of
 from ui.context import UIContext
 from ui.errors import ui_handler
 
 LLM_BACKENDS = ["embedded", "llama-cpp", "openai", "transformers"]
+RUNTIMES = ["auto", "llama-cpp", "transformers"]  # the embedded model's (dr_core.llm.embedded.RUNTIMES)
 ENCODERS = ["efficientnet-lite0", "dinov3", "dinov2", "clip", "none"]
 
 
-def apply_backends(ctx: UIContext, llm: str, model: str, base_url: str, encoder: str, planner: str) -> str:
-    spec = {"backend": llm}
+def apply_backends(
+    ctx: UIContext, llm: str, model: str, base_url: str, encoder: str, planner: str, runtime: str = "auto"
+) -> str:
+    policy_of(ctx).check_backend(model, base_url)  # no login: start-up endpoints, data-root files
+    # Native runtimes (llama.cpp) answer from a worker process: a crash there ends one request.
+    spec = {"backend": llm, "isolation": "auto"}
+    if llm == "embedded":
+        spec["runtime"] = runtime
     if model.strip():
         spec["model"] = model.strip()
     if base_url.strip():
@@ -26,7 +34,8 @@ def apply_backends(ctx: UIContext, llm: str, model: str, base_url: str, encoder:
     ctx.ws = ctx.ws.derive(backends=backends)
     if ctx.runner is not None:
         ctx.runner.ws = ctx.ws
-    return f"backends: LLM {spec}, encoder {encoder}, planner {planner}"
+    shown = ", ".join(f"{k} {v}" for k, v in spec.items() if k != "isolation")
+    return f"backends: LLM {shown}, encoder {encoder}, planner {planner}"
 
 
 def apply_hyper(ctx: UIContext, alpha, lam, beta, gamma, k_sim, k_cov, gap_only) -> str:
@@ -67,12 +76,19 @@ def build(ctx: UIContext) -> None:
                 b.llm.get("base_url") or "", label="endpoint base URL", placeholder="http://127.0.0.1:8000/v1"
             )
         with gr.Row():
+            runtime = gr.Dropdown(
+                RUNTIMES,
+                value=b.llm.get("runtime", "auto"),
+                label="embedded runtime",
+                info="auto: llama.cpp when installed (in a worker process), else transformers",
+            )
             encoder = gr.Dropdown(ENCODERS, value=b.encoder, label="visual encoder")
             planner = gr.Dropdown(
                 list(PLANNERS),
                 value=b.planner,
                 label="planner",
-                info="llm: the planning agent; expert: the task's expert skills",
+                info="llm (default): the planning agent on the LLM; expert: the oracle plan "
+                "(the expert's own labels for the episode, not a real planner)",
             )
         apply_b = gr.Button("Apply backends")
         b_out = gr.Markdown()
@@ -102,7 +118,7 @@ def build(ctx: UIContext) -> None:
 
     apply_b.click(
         ui_handler(lambda *a: apply_backends(ctx, *a)),
-        [llm, model, url, encoder, planner],
+        [llm, model, url, encoder, planner, runtime],
         b_out,
         api_name="apply_backends",
     )

@@ -38,7 +38,8 @@ class MujocoEnv:
 
     Args:
         task: a registry name (see :func:`dr_core.envs.task_names`) or a :class:`Task`.
-        cameras: which of ``front``, ``wrist``, ``overhead`` to render.
+        cameras: which of ``front``, ``overhead``, ``left_shoulder``, ``right_shoulder``,
+            ``wrist`` (RLBench's five) to render into observations.
         image_size: (width, height) of rendered images.
         render: render images into observations (False: poses only, much faster).
         control: controller timing and tolerances.
@@ -74,6 +75,7 @@ class MujocoEnv:
         self.codec = suite_codec()
         self.segmentation_names = ("background", "table", "robot", *self.task.objects)
         self._renderer: CameraRenderer | None = None
+        self._display: tuple[Any, CameraRenderer] | None = None
         self._fixed_roots = [
             self.sim.model.body(b).name
             for b in range(1, self.sim.model.nbody)
@@ -109,6 +111,25 @@ class MujocoEnv:
                     break
                 b = int(m.body_parentid[b])
         return lookup
+
+    def render_display(
+        self, cameras: Sequence[str], size: tuple[int, int] = (256, 256)
+    ) -> dict[str, np.ndarray]:
+        """RGB renders of ``cameras`` at ``size`` for display (the dashboard), independent of the
+        observation cameras and their size."""
+        bad = [c for c in cameras if c not in CAMERAS]
+        if bad:
+            raise EnvError(f"unknown camera(s) {bad}; valid cameras: {', '.join(CAMERAS)}")
+        key = (tuple(cameras), (int(size[0]), int(size[1])))
+        if self._display is None or self._display[0] != key:
+            if self._display is not None:
+                self._display[1].close()
+            self._display = (
+                key,
+                CameraRenderer(self.sim.model, key[1][0], key[1][1], key[0], self._geom_lookup()),
+            )
+        out = self._display[1].render(self.sim.data, depth=False, segmentation=False)
+        return {c: o.rgb for c, o in out.items()}
 
     @property
     def renderer(self) -> CameraRenderer:
@@ -172,7 +193,11 @@ class MujocoEnv:
             mujoco.mj_step(m, d, nstep=self.controller.config.substeps)
         d.time = 0.0
         mujoco.mj_forward(m, d)  # positions of the final state (mj_step leaves them one step behind)
-        self.task_vars = {}
+        # The expert's per-episode style (one or two Reach, release height) lives in the task
+        # variables, so a restored state replays the same expert.
+        style = getattr(self._task, "style", None)
+        self.task_vars = {"style": dict(style)} if style else {}
+        self._task.on_reset(self.sim, self.task_vars)
         self.last_step_info = None
         self.steps_taken = 0
         self._reset_done = True
@@ -233,6 +258,8 @@ class MujocoEnv:
     def expert_waypoints(self) -> list[Waypoint]:
         """The scripted expert's plan from the current (initial) state."""
         self._require_reset()
+        if hasattr(self._task, "style"):
+            self._task.style = dict(self.task_vars.get("style", {}))
         return self._task.expert(self.sim, self.variation)
 
     def get_demos(
@@ -302,6 +329,9 @@ class MujocoEnv:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+        if self._display is not None:
+            self._display[1].close()
+            self._display = None
 
     def __enter__(self) -> MujocoEnv:
         return self

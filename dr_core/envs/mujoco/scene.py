@@ -23,7 +23,14 @@ ARM_JOINTS = tuple(f"robot:panda0_joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("robot:panda0_finger_joint1", "robot:panda0_finger_joint2")
 EE_SITE = "end_effector"
 FINGER_OPEN = 0.04  # metres of travel per finger
-CAMERAS = ("front", "wrist", "overhead")
+# RLBench's five cameras. front and overhead frame the whole workspace (every object of every
+# task); the shoulders look over the robot's base from each side; wrist rides on the hand.
+CAMERAS = ("front", "wrist", "overhead", "left_shoulder", "right_shoulder")
+CAMERA_LOOK_AT: dict[str, tuple[tuple[float, float, float], tuple[float, float, float], float]] = {
+    "front": ((1.12, 0.0, 0.62), (0.48, 0.0, 0.07), 45.0),
+    "left_shoulder": ((0.08, 0.52, 0.68), (0.5, -0.02, 0.05), 50.0),
+    "right_shoulder": ((0.08, -0.52, 0.68), (0.5, 0.02, 0.05), 50.0),
+}
 ARM_DAMPING = (40.0, 40.0, 40.0, 40.0, 6.0, 6.0, 6.0)  # N m s/rad (see build_model)
 # A comfortable top-down configuration; the env's home pose is solved from it.
 HOME_SEED = (0.0, -0.4, 0.0, -2.45, 0.0, 0.5, 0.0)
@@ -44,6 +51,26 @@ def franka_assets_dir() -> Path:
     if missing:
         raise SceneError(f"gymnasium-robotics at {root} lacks the Franka assets {missing} in {path}")
     return path
+
+
+def look_at_xyaxes(pos: Sequence[float], target: Sequence[float]) -> str:
+    """MJCF ``xyaxes`` of a camera at ``pos`` looking at ``target`` with world z up."""
+    f = np.asarray(target, float) - np.asarray(pos, float)
+    f /= np.linalg.norm(f)
+    x = np.cross(f, (0.0, 0.0, 1.0))
+    x /= np.linalg.norm(x)
+    y = np.cross(-f, x)
+    return " ".join(f"{v:.4f}" for v in (*x, *y))
+
+
+def _camera_xml() -> str:
+    out = [
+        f'<camera name="{name}" pos="{p[0]} {p[1]} {p[2]}" xyaxes="{look_at_xyaxes(p, t)}" fovy="{fovy}"/>'
+        for name, (p, t, fovy) in CAMERA_LOOK_AT.items()
+    ]
+    # Straight down over the workspace's centre, image up = +x (away from the robot).
+    out.append('<camera name="overhead" pos="0.5 0 1.5" xyaxes="0 -1 0 1 0 0" fovy="31"/>')
+    return "\n    ".join(out)
 
 
 def _robot_xml(with_table: bool, objects: Sequence[ObjectSpec]) -> str:
@@ -67,8 +94,7 @@ def _robot_xml(with_table: bool, objects: Sequence[ObjectSpec]) -> str:
   <worldbody>
     <light name="top" pos="0.4 0 1.6" dir="0 0 -1" diffuse="0.5 0.5 0.5" specular="0 0 0" castshadow="false"/>
     {table}
-    <camera name="front" pos="1.0 0 0.5" xyaxes="0 1 0 -0.607 0 0.795" fovy="55"/>
-    <camera name="overhead" pos="0.45 0 1.25" xyaxes="0 -1 0 1 0 0" fovy="55"/>
+    {_camera_xml()}
     <body name="robot_base" pos="0 0 0"><include file="{p / "chain.xml"}"/></body>
     {bodies}
   </worldbody>

@@ -1,8 +1,9 @@
 """The task registry of the suite: each task with its split (seen / unseen) and level.
 
-Mirrors AGNOSTOS: the **seen** tasks form the library; **Level-1** unseen tasks reuse seen
-motion patterns on novel objects or goals; **Level-2** unseen tasks compose seen skills anew.
-RLBench names are used where a counterpart exists. Reading the registry needs no mujoco.
+Mirrors AGNOSTOS (docs/tasks.md has one row per AGNOSTOS task): the **seen** tasks form the
+library; **Level-1** unseen tasks reuse seen motion patterns on novel objects or goals;
+**Level-2** unseen tasks compose seen skills anew. A task that shares a name with AGNOSTOS has
+its split and level; the suite's extra tasks follow them. Reading the registry needs no mujoco.
 """
 
 from __future__ import annotations
@@ -11,6 +12,15 @@ import difflib
 
 from dr_core.envs.base import TaskInfo
 from dr_core.envs.exceptions import UnknownTaskError
+from dr_core.envs.mujoco.tasks.appliances import (
+    CloseFridge,
+    CloseLaptopLid,
+    CloseMicrowave,
+    LampOff,
+    LampOn,
+    ToiletSeatDown,
+    TurnOvenOn,
+)
 from dr_core.envs.mujoco.tasks.articulated import (
     CloseBox,
     CloseDrawer,
@@ -21,6 +31,31 @@ from dr_core.envs.mujoco.tasks.articulated import (
     TurnTap,
 )
 from dr_core.envs.mujoco.tasks.base import Task
+from dr_core.envs.mujoco.tasks.composite import (
+    BasketballInHoop,
+    BeatTheBuzz,
+    TakeLidOffSaucepan,
+    TakePlateOffColoredDishRack,
+    TakeUsbOutOfComputer,
+    UnplugCharger,
+)
+from dr_core.envs.mujoco.tasks.household import (
+    CloseJar,
+    InsertOntoSquarePeg,
+    LightBulbIn,
+    MeatOffGrill,
+    PhoneOnBase,
+    PlaceCups,
+    PlaceShapeInShapeSorter,
+    PlaceWineAtRackLocation,
+    PutBooksOnBookshelf,
+    PutGroceriesInCupboard,
+    PutKnifeOnChoppingBoard,
+    PutMoneyInSafe,
+    PutRubbishInBin,
+    PutToiletRollOnStand,
+    PutUmbrellaInUmbrellaStand,
+)
 from dr_core.envs.mujoco.tasks.pick_place import (
     PickAndLift,
     PickUpCup,
@@ -33,26 +68,61 @@ from dr_core.envs.mujoco.tasks.pick_place import (
     StackBlocks,
     StackCups,
 )
+from dr_core.envs.mujoco.tasks.pushing import ReachAndDrag, SweepToDustpanOfSize
 
+# AGNOSTOS order within each split (FACTS.md), then the suite's own extra tasks.
 _TASK_CLASSES: tuple[type[Task], ...] = (
-    # seen
-    PickAndLift,
-    PutBlockInBin,
+    # seen: the 18 AGNOSTOS seen tasks
+    CloseJar,
+    PushButtons,
     StackBlocks,
     OpenDrawer,
-    PushButtons,
-    SlideBlockToColorTarget,
+    SweepToDustpanOfSize,
+    PutItemInDrawer,
+    ReachAndDrag,
     TurnTap,
+    SlideBlockToColorTarget,
+    PutGroceriesInCupboard,
+    PlaceShapeInShapeSorter,
+    PutMoneyInSafe,
+    PlaceCups,
+    PlaceWineAtRackLocation,
+    LightBulbIn,
+    InsertOntoSquarePeg,
+    MeatOffGrill,
+    StackCups,
+    # seen: extra
+    PickAndLift,
+    PutBlockInBin,
     CloseBox,
-    # unseen, Level-1
+    # unseen, Level-1: AGNOSTOS (open_grill omitted, see docs/tasks.md)
+    PutToiletRollOnStand,
+    PutKnifeOnChoppingBoard,
+    CloseFridge,
+    CloseMicrowave,
+    CloseLaptopLid,
+    PhoneOnBase,
+    ToiletSeatDown,
+    LampOff,
+    LampOn,
+    PutBooksOnBookshelf,
+    PutUmbrellaInUmbrellaStand,
+    PutRubbishInBin,
+    # unseen, Level-1: extra
     CloseDrawer,
     PutBlockOnPlate,
     PutCupInBin,
     PickUpCup,
     SlideCupToColorTarget,
-    # unseen, Level-2
-    PutItemInDrawer,
-    StackCups,
+    # unseen, Level-2: AGNOSTOS (scoop_with_spatula, straighten_rope, water_plants omitted)
+    TakeUsbOutOfComputer,
+    TakeLidOffSaucepan,
+    TakePlateOffColoredDishRack,
+    BasketballInHoop,
+    TurnOvenOn,
+    BeatTheBuzz,
+    UnplugCharger,
+    # unseen, Level-2: extra
     PushButtonsInOrder,
     PutTwoBlocksInBin,
 )

@@ -137,7 +137,7 @@ class PushButtons(_Buttons):
     def init_episode(self, sim, rng, variation):
         self.init_episode_buttons(sim, rng)
         c = self.target(variation).split("_")[0]
-        return [f"push the {c} button", f"press the {c} button"]
+        return [f"push the {c} button", f"press the {c} button", f"push down the {c} button"]
 
     def success(self, sim, variation, task_vars):
         return self.target(variation) in task_vars.get("press_order", []) or self.pressed(
@@ -165,7 +165,11 @@ class PushButtonsInOrder(_Buttons):
     def init_episode(self, sim, rng, variation):
         self.init_episode_buttons(sim, rng)
         a, b = (n.split("_")[0] for n in self.sequence(variation))
-        return [f"press the {a} button, then the {b} button", f"push the {a} button and after it the {b} one"]
+        return [
+            f"press the {a} button, then the {b} button",
+            f"push the {a} button and after it the {b} one",
+            f"push the {a} and then the {b} button",
+        ]
 
     def success(self, sim, variation, task_vars):
         return list(task_vars.get("press_order", []))[:2] == list(self.sequence(variation))
@@ -195,7 +199,7 @@ class TurnTap(Task):
         sim.place_fixed("tap_stem", (*xy, 0.0))
         sim.set_joint_value("tap_joint", 0.0)
         word = "clockwise" if variation % 2 == 0 else "anticlockwise"
-        return [f"turn the tap {word}", f"rotate the tap handle {word}"]
+        return [f"turn the tap {word}", f"rotate the tap handle {word}", f"twist the tap {word}"]
 
     def sign(self, variation: int) -> float:
         return -1.0 if variation % 2 == 0 else 1.0  # clockwise seen from above = negative yaw
@@ -247,10 +251,9 @@ class CloseBox(Task):
 
 class PutItemInDrawer(Task):
     name = "put_item_in_drawer"
-    split = "unseen"
-    level = 2
+    split = "seen"  # an AGNOSTOS seen task
     rlbench_name = "put_item_in_drawer"
-    description = "open the drawer, then put the block in it (composition of seen skills)"
+    description = "open the drawer, then put the block in it"
 
     def object_specs(self):
         return [*O.cabinet(), O.block("red")]
@@ -264,7 +267,11 @@ class PutItemInDrawer(Task):
         side = 1.0 if rng.uniform() < 0.5 else -1.0
         xy = np.array([rng.uniform(0.4, 0.5), c[1] + side * rng.uniform(0.19, 0.22)])
         sim.place_free("red_block", (*xy, O.BLOCK_HALF))
-        return ["open the drawer and put the red block in it", "put the red block in the drawer"]
+        return [
+            "open the drawer and put the red block in it",
+            "put the red block in the drawer",
+            "pull the drawer open and place the red block inside",
+        ]
 
     def success(self, sim, variation, task_vars):
         d = sim.body_pos("drawer")

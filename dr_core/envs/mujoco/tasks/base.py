@@ -33,7 +33,27 @@ def sample_layout(
     max_tries: int = 2000,
 ) -> list[np.ndarray]:
     """Positions (x, y) for objects of the given footprint radii, pairwise separated (and apart
-    from ``fixed`` (x, y, radius) discs); rejection sampling with a bounded number of tries."""
+    from ``fixed`` (x, y, radius) discs); rejection sampling with a bounded number of tries.
+
+    An early object placed where the later ones cannot fit restarts the whole layout (up to 20
+    times); a layout found on the first attempt is what it always was."""
+    for attempt in range(20):
+        try:
+            return _sample_once(rng, radii, region_x, region_y, fixed, max_tries if attempt == 0 else 200)
+        except SceneError:
+            if attempt == 19:
+                raise
+    raise AssertionError("unreachable")
+
+
+def _sample_once(
+    rng: np.random.Generator,
+    radii: Sequence[float],
+    region_x: tuple[float, float],
+    region_y: tuple[float, float],
+    fixed: Sequence[tuple[float, float, float]],
+    max_tries: int,
+) -> list[np.ndarray]:
     placed: list[tuple[np.ndarray, float]] = [(np.array(f[:2]), f[2]) for f in fixed]
     out: list[np.ndarray] = []
     for r in radii:
@@ -79,6 +99,9 @@ class Task(ABC):
     @abstractmethod
     def expert(self, sim: Any, variation: int) -> list[Waypoint]:
         """The scripted expert's waypoints, from the episode's initial state."""
+
+    def on_reset(self, sim: Any, task_vars: dict[str, Any]) -> None:  # noqa: B027 (optional hook)
+        """Set latched variables once the episode's objects have settled."""
 
     def on_tick(self, sim: Any, task_vars: dict[str, Any]) -> None:  # noqa: B027 (optional hook)
         """Update latched variables after each control tick (e.g. the order of presses)."""

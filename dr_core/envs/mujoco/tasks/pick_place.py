@@ -107,7 +107,11 @@ class _PutIn(_ColourTask):
             sim.place_free(spec.name, (*p, _half(self.kind)))
         c = self.item(variation).replace("_", " ")
         prep = "in" if self.receptacle == "bin" else "on"
-        return [f"put the {c} {prep} the {self.receptacle}", f"place the {c} {prep} the {self.receptacle}"]
+        return [
+            f"put the {c} {prep} the {self.receptacle}",
+            f"place the {c} {prep} the {self.receptacle}",
+            f"move the {c} {'into' if prep == 'in' else 'onto'} the {self.receptacle}",
+        ]
 
     def surface_z(self) -> float:
         return 0.01 if self.receptacle == "bin" else O.PLATE_HEIGHT
@@ -147,7 +151,6 @@ class PutCupInBin(_PutIn):
     name = "put_cup_in_bin"
     split = "unseen"
     level = 1
-    rlbench_name = "put_rubbish_in_bin"
     description = "put the named cup into the bin (novel object)"
     kind = "cup"
     colours = ("red", "blue")
@@ -169,7 +172,11 @@ class PutTwoBlocksInBin(_PutIn):
     def init_episode(self, sim, rng, variation):
         super().init_episode(sim, rng, 0)
         a, b = (n.replace("_", " ") for n in self.order(variation))
-        return [f"put the {a} and then the {b} in the bin", f"drop the {a} into the bin, then the {b}"]
+        return [
+            f"put the {a} and then the {b} in the bin",
+            f"drop the {a} into the bin, then the {b}",
+            f"first put the {a} in the bin, then the {b}",
+        ]
 
     def success(self, sim, variation, task_vars):
         c = sim.body_pos("bin")
@@ -215,7 +222,11 @@ class StackBlocks(_ColourTask):
         ):
             sim.place_free(spec.name, (*xy, _half(self.kind)))
         top, bottom = (n.replace("_", " ") for n in self.pair(variation))
-        return [f"stack the {top} on the {bottom}", f"put the {top} on top of the {bottom}"]
+        return [
+            f"stack the {top} on the {bottom}",
+            f"put the {top} on top of the {bottom}",
+            f"place the {top} onto the {bottom}",
+        ]
 
     def success(self, sim, variation, task_vars):
         top, bottom = self.pair(variation)
@@ -236,10 +247,9 @@ class StackBlocks(_ColourTask):
 
 class StackCups(StackBlocks):
     name = "stack_cups"
-    split = "unseen"
-    level = 2
+    split = "seen"  # an AGNOSTOS seen task
     rlbench_name = "stack_cups"
-    description = "stack one named cup on another (pick + stack with a novel object)"
+    description = "stack one named cup on another (RLBench stacks all three; one pair here)"
     kind = "cup"
     colours = ("red", "blue", "green")
     pairs = (("red", "blue"), ("blue", "green"), ("green", "red"))
@@ -289,7 +299,11 @@ class SlideBlockToColorTarget(_ColourTask):
             sim.place_fixed(name, (*(goal if name == chosen else other), 0.0))
         what = f"{self.item_colour} {self.kind}"
         colour = chosen.split("_")[0]
-        return [f"slide the {what} to the {colour} target", f"push the {what} onto the {colour} square"]
+        return [
+            f"slide the {what} to the {colour} target",
+            f"push the {what} onto the {colour} square",
+            f"slide the {what} onto the {colour} target",
+        ]
 
     def success(self, sim, variation, task_vars):
         p = sim.body_pos(f"{self.item_colour}_{self.kind}")

@@ -1,0 +1,339 @@
+"""Articulated appliances of the AGNOSTOS set: doors and lids on one hinged-panel primitive
+(fridge, microwave, laptop, toilet seat), a lamp with a push button, an oven knob.
+
+Doors are pushed shut with the closed fingers along an arc around the hinge; lids standing
+past vertical are pushed over from behind and fall shut; the lamp's button toggles the lamp
+(latched in the task variables); the oven knob is grasped and turned like the tap.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+import numpy as np
+
+from dr_core.envs.mujoco import props as P
+from dr_core.envs.mujoco.expert import APPROACH_Z, FINGERTIP_BELOW_SITE, PUSHER_HALF, Plan
+from dr_core.envs.mujoco.tasks.base import Task
+from dr_core.envs.mujoco.tasks.household import grasp_height
+
+DOOR_T = 0.008  # half-thickness of a door or lid panel
+
+
+def _rot(v: np.ndarray, a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+
+
+class _CloseDoor(Task):
+    """A cabinet with a door on a vertical hinge at its front (side ``side``: -1 = right, as
+    seen from the robot; +1 = left), open at the start; the closed fingers push it shut."""
+
+    initial_gripper_open = False
+    carcass: ClassVar[str] = "fridge"
+    half: ClassVar[tuple[float, float, float]] = (0.08, 0.1, 0.3)  # hx, hy, height
+    side: ClassVar[int] = -1
+    colour: ClassVar[str] = "white"
+    region: ClassVar[tuple[tuple[float, float], tuple[float, float]]] = ((0.6, 0.64), (-0.04, 0.04))
+    phrasings: ClassVar[tuple[str, ...]] = ()
+
+    @property
+    def door(self) -> str:
+        return f"{self.carcass}_door"
+
+    def object_specs(self):
+        hx, hy, h = self.half
+        t, c, n = 0.006, self.colour, self.carcass
+        g = "".join(
+            P.box_geom(f"{n}_{k}", half, pos, c)
+            for k, half, pos in (
+                ("back", (t, hy, h / 2), (hx - t, 0, h / 2)),
+                ("left", (hx, t, h / 2), (0, hy - t, h / 2)),
+                ("right", (hx, t, h / 2), (0, -hy + t, h / 2)),
+                ("top", (hx, hy, t), (0, 0, h - t)),
+                ("bottom", (hx, hy, t), (0, 0, t)),
+            )
+        )
+        s = self.side
+        return P.hinged(
+            n,
+            "door",
+            g,
+            hinge_pos=(-hx - DOOR_T, s * hy, 0.0),
+            axis=(0, 0, -s),
+            panel_half=(DOOR_T, hy, h / 2 - 0.004),
+            panel_offset=(0, -s * hy, h / 2),
+            open_max=1.65,
+            colour="silver",
+            damping=0.3,
+            frictionloss=0.02,
+        )
+
+    def variation_count(self):
+        return 1
+
+    def init_episode(self, sim, rng, variation):
+        (x0, x1), (y0, y1) = self.region
+        sim.place_fixed(self.carcass, (rng.uniform(x0, x1), rng.uniform(y0, y1), 0.0))
+        sim.set_joint_value(f"{self.door}_joint", rng.uniform(1.2, 1.45))
+        return list(self.phrasings)
+
+    def success(self, sim, variation, task_vars):
+        return sim.joint_value(f"{self.door}_joint") < 0.2
+
+    def _pusher_at(self, sim, q: float, standoff: float, r: float) -> np.ndarray:
+        hx, hy, _ = self.half
+        c = sim.body_pos(self.carcass)[:2]
+        hinge = c + np.array([-hx - DOOR_T, self.side * hy])
+        a = -self.side * q
+        u = _rot(np.array([0.0, -self.side]), a)
+        n = _rot(np.array([-1.0, 0.0]), a)
+        return hinge + r * u + n * (DOOR_T + PUSHER_HALF + standoff)
+
+    def expert(self, sim, variation):
+        q0 = sim.joint_value(f"{self.door}_joint")
+        r = 1.4 * self.half[1]  # 70 % of the door's width from the hinge
+        plan = Plan(False)
+        # The upper finger links push the door's top edge; the hand stays above the door.
+        z = self.half[2] + 0.012
+        p = self._pusher_at(sim, q0 + 0.25, 0.03, r)
+        plan.move((p[0], p[1], z + 0.08), "approach")
+        plan.move((p[0], p[1], z), "descend")
+        for q in (q0 * 0.55, 0.03):
+            p = self._pusher_at(sim, q, -0.002, r)
+            plan.move((p[0], p[1], z), "push")
+        return plan.waypoints
+
+
+class CloseFridge(_CloseDoor):
+    name = "close_fridge"
+    split = "unseen"
+    level = 1
+    rlbench_name = "close_fridge"
+    description = "push the open fridge door shut (a hinged door on a box carcass)"
+    phrasings = ("close the fridge", "shut the fridge door", "push the fridge door closed")
+
+
+class CloseMicrowave(_CloseDoor):
+    name = "close_microwave"
+    split = "unseen"
+    level = 1
+    rlbench_name = "close_microwave"
+    description = "push the open microwave door shut (the same hinged door, smaller, hinged left)"
+    carcass = "microwave"
+    half = (0.07, 0.09, 0.14)
+    side = 1
+    colour = "dark"
+    phrasings = ("close the microwave", "shut the microwave door", "push the microwave door closed")
+
+
+class _CloseLid(Task):
+    """A base with a panel hinged along y at its back top edge, standing just past vertical;
+    pushed over from behind it falls shut."""
+
+    initial_gripper_open = False
+    base: ClassVar[str] = "laptop"
+    part: ClassVar[str] = "lid"
+    half: ClassVar[tuple[float, float, float]] = (0.08, 0.1, 0.015)  # hx, hy, hinge height
+    open_angle: ClassVar[tuple[float, float]] = (1.72, 1.82)
+    colour: ClassVar[str] = "grey"
+    bowl: ClassVar[bool] = False  # the base is an open box (a toilet bowl), else a slab
+    phrasings: ClassVar[tuple[str, ...]] = ()
+
+    @property
+    def panel(self) -> str:
+        return f"{self.base}_{self.part}"
+
+    def object_specs(self):
+        hx, hy, h = self.half
+        if self.bowl:
+            g = P.open_box(self.base, hx, hy, h, self.colour).xml
+            g = g[g.index(">") + 1 : g.rindex("</body>")]  # the box's geoms, inside our body
+        else:
+            g = P.box_geom(f"{self.base}_geom", (hx, hy, h / 2), (0, 0, h / 2), self.colour)
+        return P.hinged(
+            self.base,
+            self.part,
+            g,
+            hinge_pos=(hx, 0, h),
+            axis=(0, 1, 0),
+            panel_half=(hx, hy, 0.004),
+            panel_offset=(-hx, 0, 0.004),
+            open_max=1.9,
+            colour="dark" if not self.bowl else "white",
+            damping=0.005,
+        )
+
+    def variation_count(self):
+        return 1
+
+    def init_episode(self, sim, rng, variation):
+        sim.place_fixed(self.base, (rng.uniform(0.42, 0.5), rng.uniform(-0.14, 0.14), 0.0))
+        sim.set_joint_value(f"{self.panel}_joint", rng.uniform(*self.open_angle))
+        return list(self.phrasings)
+
+    def success(self, sim, variation, task_vars):
+        return sim.joint_value(f"{self.panel}_joint") < 0.2
+
+    def expert(self, sim, variation):
+        b = sim.body_pos(self.base)
+        hx, _, h = self.half
+        hinge_x = b[0] + hx
+        tip = h + 2 * hx  # the open panel's top
+        z = tip - 0.02 + FINGERTIP_BELOW_SITE - 0.02  # fingertips on the panel's upper part
+        plan = Plan(False)
+        plan.move((hinge_x + 0.09, b[1], z + 0.06), "approach")
+        plan.move((hinge_x + 0.09, b[1], z), "descend")
+        plan.move((hinge_x - 0.03, b[1], z), "push")
+        # Up and away while the panel falls shut (the push leaves it just past vertical).
+        return plan.move((hinge_x - 0.03, b[1], z + 0.08), "retreat").waypoints
+
+
+class CloseLaptopLid(_CloseLid):
+    name = "close_laptop_lid"
+    split = "unseen"
+    level = 1
+    rlbench_name = "close_laptop_lid"
+    description = "push the open laptop lid over so it falls shut (the hinged-panel primitive as a lid)"
+    phrasings = ("close laptop lid", "close the laptop", "shut the lid of the laptop")
+
+
+class ToiletSeatDown(_CloseLid):
+    name = "toilet_seat_down"
+    split = "unseen"
+    level = 1
+    rlbench_name = "toilet_seat_down"
+    description = "push the raised toilet seat over so it falls down onto the bowl"
+    base = "toilet"
+    part = "seat"
+    half = (0.07, 0.075, 0.07)
+    open_angle = (1.7, 1.8)
+    colour = "white"
+    bowl = True
+    phrasings = ("toilet seat down", "put the toilet seat down", "lower the toilet seat")
+
+
+# -- the lamp -----------------------------------------------------------------------------------
+class _Lamp(Task):
+    """A lamp whose foot carries a push button; each press toggles the light."""
+
+    initial_gripper_open = False
+    start_on: ClassVar[bool] = False
+    phrasings: ClassVar[tuple[str, ...]] = ()
+
+    def object_specs(self):
+        g = (
+            P.box_geom("lamp_foot", (0.07, 0.06, 0.01), (0.01, 0, 0.01), "grey")
+            + P.cyl_geom("lamp_pole", 0.008, 0.1, (0.06, 0, 0.1), "silver")
+            + P.cyl_geom("lamp_shade", 0.04, 0.03, (0.06, 0, 0.21), "cream", 'contype="0" conaffinity="0"')
+            + P.box_geom(
+                "lamp_bulb", (0.015, 0.015, 0.015), (0.06, 0, 0.17), "grey", 'contype="0" conaffinity="0"'
+            )
+        )
+        return P.push_button("lamp_button", "lamp", g, (-0.03, 0.0, 0.035), "red")
+
+    def variation_count(self):
+        return 1
+
+    def init_episode(self, sim, rng, variation):
+        sim.place_fixed("lamp", (rng.uniform(0.4, 0.58), rng.uniform(-0.18, 0.18), 0.0))
+        sim.set_joint_value("lamp_button_joint", 0.0)
+        return list(self.phrasings)
+
+    def _show(self, sim, on: bool) -> None:
+        gid = sim.model.geom("lamp_bulb").id
+        sim.model.geom_rgba[gid] = (1.0, 0.95, 0.3, 1.0) if on else (0.4, 0.4, 0.42, 1.0)
+
+    def on_reset(self, sim, task_vars):
+        task_vars["lamp_on"] = self.start_on
+        task_vars["button_down"] = False
+        self._show(sim, self.start_on)
+
+    def on_tick(self, sim, task_vars):
+        down = sim.joint_value("lamp_button_joint") < -0.006
+        if down and not task_vars.get("button_down"):
+            task_vars["lamp_on"] = not task_vars.get("lamp_on", self.start_on)
+            self._show(sim, task_vars["lamp_on"])
+        task_vars["button_down"] = down
+
+    def success(self, sim, variation, task_vars):
+        return bool(task_vars.get("lamp_on", self.start_on)) != self.start_on
+
+    def expert(self, sim, variation):
+        b = sim.body_pos("lamp_button")
+        return Plan(False).press(b[:2], 0.04, depth=0.015).waypoints
+
+
+class LampOn(_Lamp):
+    name = "lamp_on"
+    split = "unseen"
+    level = 1
+    rlbench_name = "lamp_on"
+    description = "press the lamp's button to switch it on (the light is off at the start)"
+    phrasings = ("turn on the light", "switch the lamp on", "press the button to turn the lamp on")
+
+
+class LampOff(_Lamp):
+    name = "lamp_off"
+    split = "unseen"
+    level = 1
+    rlbench_name = "lamp_off"
+    description = "press the lamp's button to switch it off (the light is on at the start)"
+    start_on = True
+    phrasings = ("turn off the light", "switch the lamp off", "press the button to turn the lamp off")
+
+
+# -- the oven -----------------------------------------------------------------------------------
+class TurnOvenOn(Task):
+    name = "turn_oven_on"
+    split = "unseen"
+    level = 2
+    rlbench_name = "turn_oven_on"
+    description = "grasp the oven's knob and turn it (the tap's turn on a novel object)"
+    OVEN_TOP, STEM_TOP = 0.12, 0.16
+    BAR = (0.03, 0.008, 0.012)
+
+    def object_specs(self):
+        g = P.box_geom(
+            "oven_geom", (0.09, 0.12, self.OVEN_TOP / 2), (0, 0, self.OVEN_TOP / 2), "dark"
+        ) + P.cyl_geom(
+            "oven_stem",
+            0.006,
+            (self.STEM_TOP - self.OVEN_TOP) / 2,
+            (-0.05, 0, (self.STEM_TOP + self.OVEN_TOP) / 2),
+            "silver",
+        )
+        return P.knob("oven_knob", "oven", g, self.STEM_TOP, self.BAR, "silver", xy=(-0.05, 0.0))
+
+    def variation_count(self):
+        return 1
+
+    def init_episode(self, sim, rng, variation):
+        sim.place_fixed("oven", (rng.uniform(0.5, 0.58), rng.uniform(-0.15, 0.15), 0.0))
+        sim.set_joint_value("oven_knob_joint", 0.0)
+        return ["turn on the oven", "switch the oven on", "turn the oven knob to on"]
+
+    def success(self, sim, variation, task_vars):
+        return sim.joint_value("oven_knob_joint") > 1.0
+
+    def expert(self, sim, variation):
+        p = sim.body_pos("oven_knob")
+        z = grasp_height(self.STEM_TOP + 2 * self.BAR[2], self.OVEN_TOP)
+        plan = Plan(True)
+        plan.move((p[0], p[1], max(z + 0.1, APPROACH_Z)), "approach", yaw=0.0)
+        plan.move((p[0], p[1], z), "descend")
+        plan.gripper(False, "grasp")
+        plan.move((p[0], p[1], z), "turn", yaw=1.4)
+        return plan.gripper(True, "release").waypoints
+
+
+__all__ = [
+    "CloseFridge",
+    "CloseLaptopLid",
+    "CloseMicrowave",
+    "LampOff",
+    "LampOn",
+    "ToiletSeatDown",
+    "TurnOvenOn",
+]
