@@ -59,7 +59,9 @@ def browser(user_dir: Path):
         f"--user-data-dir={user_dir}",
     ):
         opts.add_argument(a)
-    return webdriver.Chrome(service=Service(shutil.which("chromedriver") or "/usr/bin/chromedriver"), options=opts)
+    return webdriver.Chrome(
+        service=Service(shutil.which("chromedriver") or "/usr/bin/chromedriver"), options=opts
+    )
 
 
 def text_of(d, css: str) -> str:
@@ -67,6 +69,13 @@ def text_of(d, css: str) -> str:
 
     els = d.find_elements(By.CSS_SELECTOR, css)
     return els[0].text if els else ""
+
+
+def value_of(d, css: str) -> str:
+    from selenium.webdriver.common.by import By
+
+    els = d.find_elements(By.CSS_SELECTOR, css)
+    return (els[0].get_attribute("value") or "") if els else ""
 
 
 def click(d, elem_id: str) -> None:
@@ -106,11 +115,15 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=ROOT / "assets" / "screenshots")
     p.add_argument("--timeout", type=float, default=300, help="seconds to wait for a slow step")
+    p.add_argument(
+        "--tabs", default="library,retrieval,rollout,evaluation,robot,settings", help="which to take"
+    )
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix="dr-shots-"))
     runs = work / "runs"
     env = {**os.environ, "DR_RUNS": str(runs), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    env.setdefault("DR_LLM_THREADS", "1")  # a busy 2-core machine: one llama.cpp thread is faster
     dr = [str(Path(sys.executable).parent / "dr")]
     from dr_core.envs import task_names
 
@@ -133,51 +146,25 @@ def main(argv: list[str] | None = None) -> int:
         slow = WebDriverWait(d, args.timeout)
         d.get(f"http://127.0.0.1:{port}/")
         slow.until(lambda drv: "valid" in text_of(drv, "#label-verdict"))
-        click(d, "kf-next")
-        time.sleep(2)
-        shot(d, args.out, "library")
-
-        open_tab(d, "Retrieval and prompt")
-        click(d, "ret-load")
-        slow.until(lambda drv: task in d.page_source and "seed" in d.page_source)
-        time.sleep(2)
-        click(d, "ret-plan")
-        slow.until(lambda drv: "planner" in text_of(drv, "body") and "Reach" in d.page_source)
-        time.sleep(1)
-        click(d, "ret-rank")
-        time.sleep(3)
-        click(d, "ret-prompt")
-        time.sleep(3)
-        click(d, "ret-llm")
-        slow.until(lambda drv: "action(s)" in d.page_source or "LLM error" in d.page_source)
-        time.sleep(1)
-        shot(d, args.out, "retrieval", top_id="ret-ranking")
-
-        open_tab(d, "Rollout")
-        click(d, "ro-run")
-        slow.until(lambda drv: text_of(drv, "#ro-progress").startswith(("SUCCESS", "FAILED", "STOPPED", "error")))
-        time.sleep(2)
-        shot(d, args.out, "rollout")
-
-        open_tab(d, "Evaluation")
-        from selenium.webdriver.common.by import By
-
-        d.find_element(By.CSS_SELECTOR, "#eval-run input").click()
-        time.sleep(1)
-        options = d.find_elements(By.CSS_SELECTOR, "ul[role=listbox] li")
-        if options:
-            options[0].click()
-        slow.until(lambda drv: "|" in text_of(drv, "#eval-table"))
-        time.sleep(2)
-        shot(d, args.out, "evaluation")
-
-        open_tab(d, "Real robot and import")
-        click(d, "xarm-connect")
-        slow.until(lambda drv: "DRY RUN" in text_of(drv, "#xarm-status"))
-        shot(d, args.out, "robot")
-
-        open_tab(d, "Settings")
-        shot(d, args.out, "settings")
+        want = set(args.tabs.split(","))
+        if "library" in want:
+            click(d, "kf-next")
+            time.sleep(2)
+            shot(d, args.out, "library")
+        if "retrieval" in want:
+            retrieval(d, slow, args.out, task)
+        if "rollout" in want:
+            rollout(d, slow, args.out)
+        if "evaluation" in want:
+            evaluation(d, slow, args.out)
+        if "robot" in want:
+            open_tab(d, "Real robot and import")
+            click(d, "xarm-connect")
+            slow.until(lambda drv: "DRY RUN" in text_of(drv, "#xarm-status"))
+            shot(d, args.out, "robot")
+        if "settings" in want:
+            open_tab(d, "Settings")
+            shot(d, args.out, "settings")
     finally:
         if d is not None:
             d.quit()
@@ -186,6 +173,49 @@ def main(argv: list[str] | None = None) -> int:
         log.close()
     print(f"app log: {work / 'app.log'}")
     return 0
+
+
+def retrieval(d, slow, out: Path, task: str) -> None:
+    open_tab(d, "Retrieval and prompt")
+    click(d, "ret-load")
+    slow.until(lambda drv: task in d.page_source and "seed" in d.page_source)
+    time.sleep(2)
+    click(d, "ret-plan")
+    slow.until(lambda drv: value_of(drv, "#ret-plan-text textarea").strip())
+    click(d, "ret-rank")
+    slow.until(lambda drv: "dynamic" in text_of(drv, "#ret-ranking"))
+    click(d, "ret-prompt")
+    slow.until(
+        lambda drv: (
+            "Observation" in text_of(drv, "#ret-prompt-text") or len(text_of(drv, "#ret-prompt-text")) > 200
+        )
+    )
+    click(d, "ret-llm")
+    slow.until(lambda drv: value_of(drv, "#ret-reply textarea").strip())
+    time.sleep(1)
+    shot(d, out, "retrieval", top_id="ret-ranking")
+
+
+def rollout(d, slow, out: Path) -> None:
+    open_tab(d, "Rollout")
+    click(d, "ro-run")
+    slow.until(lambda drv: text_of(drv, "#ro-progress").startswith(("SUCCESS", "FAILED", "STOPPED", "error")))
+    time.sleep(2)
+    shot(d, out, "rollout")
+
+
+def evaluation(d, slow, out: Path) -> None:
+    from selenium.webdriver.common.by import By
+
+    open_tab(d, "Evaluation")
+    d.find_element(By.CSS_SELECTOR, "#eval-run input").click()
+    time.sleep(1)
+    options = d.find_elements(By.CSS_SELECTOR, "ul[role=listbox] li")
+    if options:
+        options[0].click()
+    slow.until(lambda drv: "recompose" in text_of(drv, "#eval-table"))
+    time.sleep(2)
+    shot(d, out, "evaluation")
 
 
 if __name__ == "__main__":

@@ -56,7 +56,10 @@ class ConstraintFailedError(LLMError):
         self.completions = completions
 
     def __reduce__(self) -> Any:
-        return (_rebuild, (type(self), str(self), {"attempts": self.attempts, "completions": self.completions}))
+        return (
+            _rebuild,
+            (type(self), str(self), {"attempts": self.attempts, "completions": self.completions}),
+        )
 
 
 class ReplayMissError(LLMError):

@@ -60,7 +60,9 @@ def probe(tokens: int = 32, timeout_s: float = 300.0) -> ProbeResult:
     dt = time.perf_counter() - t0
     if r.returncode != 0:
         tail = (r.stderr or r.stdout).strip().splitlines()[-3:]
-        return ProbeResult(False, f"the child died with {describe_exit(r.returncode)}: {' | '.join(tail)}", seconds=dt)
+        return ProbeResult(
+            False, f"the child died with {describe_exit(r.returncode)}: {' | '.join(tail)}", seconds=dt
+        )
     try:
         info = json.loads(r.stdout.strip().splitlines()[-1])
     except (ValueError, IndexError):

@@ -65,7 +65,9 @@ class LLMSpec:
 
             runtime = str(self.runtime).strip().lower().replace("_", "-")
             if runtime not in RUNTIMES:
-                raise LLMConfigError(f"unknown embedded runtime {self.runtime!r}; valid: {', '.join(RUNTIMES)}")
+                raise LLMConfigError(
+                    f"unknown embedded runtime {self.runtime!r}; valid: {', '.join(RUNTIMES)}"
+                )
             object.__setattr__(self, "runtime", runtime)
 
     def native(self) -> bool:

@@ -23,8 +23,8 @@ import subprocess
 import sys
 import threading
 import time
-from multiprocessing.connection import Connection
 from collections.abc import Sequence
+from multiprocessing.connection import Connection
 from typing import TYPE_CHECKING, Any
 
 from dr_core.llm.base import ChatMessage, Completion, GenerationSettings
@@ -33,6 +33,7 @@ from dr_core.llm.exceptions import LLMCancelledError, LLMError, LLMTimeoutError,
 if TYPE_CHECKING:
     from dr_core.llm.constraints import OutputConstraint
     from dr_core.llm.registry import LLMSpec
+
 
 def _serve(conn: Connection) -> None:
     """The child's loop: build the client once, answer requests until the socket closes."""
@@ -79,8 +80,11 @@ def describe_exit(code: int | None) -> str:
             name = signal.Signals(-code).name
         except ValueError:
             name = f"signal {-code}"
-        native = " (a crash in native code)" if -code in (signal.SIGSEGV, signal.SIGBUS, signal.SIGILL,
-                                                          signal.SIGFPE, signal.SIGABRT) else ""
+        native = (
+            " (a crash in native code)"
+            if -code in (signal.SIGSEGV, signal.SIGBUS, signal.SIGILL, signal.SIGFPE, signal.SIGABRT)
+            else ""
+        )
         return f"signal {name}{native}"
     return f"exit code {code}"
 

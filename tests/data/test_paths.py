@@ -29,3 +29,19 @@ def test_dr_library_env(tmp_path, monkeypatch):
     monkeypatch.setenv("DR_LIBRARY", str(tmp_path / "nope"))
     with pytest.raises(LibraryError, match="holds no library"):
         paths.default_library_path()
+
+
+def test_a_new_shipped_library_replaces_the_copy_and_keeps_the_old_one(tmp_path, monkeypatch):
+    if not (paths.SHIPPED_LIBRARY / "library.db").exists():
+        pytest.skip("no shipped library")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv("DR_LIBRARY", raising=False)
+    lib = paths.default_library_path()
+    (lib / paths.SHIPPED_STAMP).write_text("an-older-release\n")  # as if an older release made it
+    (lib / "my-notes.txt").write_text("edits")
+    again = paths.default_library_path()
+    assert again == lib and (lib / "library.db").exists()
+    assert (lib / paths.SHIPPED_STAMP).read_text().strip() == paths.library_fingerprint(paths.SHIPPED_LIBRARY)
+    kept = [p for p in lib.parent.iterdir() if p.name.startswith("library-")]
+    assert len(kept) == 1 and (kept[0] / "my-notes.txt").read_text() == "edits"  # nothing lost
+    assert paths.default_library_path() == lib and len(list(lib.parent.glob("library-*"))) == 1

@@ -22,7 +22,9 @@ def test_panda_assets_are_read_from_the_installed_wheel():
     assert wheel in path.parents
     assert (path / "chain.xml").is_file()
     repo = Path(__file__).resolve().parents[2]
-    assert not list(repo.rglob("chain.xml")), "the Panda MJCF must not be copied into the repo"
+    venv = repo / ".venv"  # the set-up's venv sits in the clone; the wheel's copy lives there
+    copies = [p for p in repo.rglob("chain.xml") if venv not in p.parents]
+    assert not copies, "the Panda MJCF must not be copied into the repo"
 
 
 def test_scene_compiles_with_cameras_gravcomp_and_no_reflections():

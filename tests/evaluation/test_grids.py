@@ -34,8 +34,13 @@ def test_demo_and_coverage_grids_split_k_sim_and_k_cov():
     ]
     cov = make_grid(cfg(grid="coverage", oracle_row=False))
     assert [(m.retrieval["k_sim"], m.retrieval["k_cov"]) for m in cov] == [(20 - k, k) for k in range(5)]
-    assert [m.encoder for m in make_grid(cfg(grid="encoder", oracle_row=False))] == ["efficientnet-lite0", "none"]
-    llms = make_grid(cfg(grid="llm", grid_values=("embedded", "openai:Qwen/Qwen2.5-7B-Instruct"), oracle_row=False))
+    assert [m.encoder for m in make_grid(cfg(grid="encoder", oracle_row=False))] == [
+        "efficientnet-lite0",
+        "none",
+    ]
+    llms = make_grid(
+        cfg(grid="llm", grid_values=("embedded", "openai:Qwen/Qwen2.5-7B-Instruct"), oracle_row=False)
+    )
     assert llms[1].llm == {"backend": "openai", "model": "Qwen/Qwen2.5-7B-Instruct"}
 
 

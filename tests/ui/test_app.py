@@ -146,7 +146,6 @@ def test_one_live_rollout_at_a_time_in_the_shared_3d_view(ws):
 
 def test_rlbench_import_through_the_dashboard(client, tmp_path):
     from dr_core.importers.rlbench_fixture import write_dataset
-
     from ui.access import AccessPolicy
 
     c, ctx = client
