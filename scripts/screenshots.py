@@ -156,7 +156,10 @@ def main(argv: list[str] | None = None) -> int:
         if "rollout" in want:
             rollout(d, slow, args.out)
         if "evaluation" in want:
-            evaluation(d, slow, args.out)
+            try:
+                evaluation(d, slow, args.out)
+            except Exception as e:  # a missing shot must not cost the others
+                print(f"warning: no evaluation screenshot ({type(e).__name__})", file=sys.stderr)
         if "robot" in want:
             open_tab(d, "Real robot and import")
             click(d, "xarm-connect")
@@ -210,9 +213,7 @@ def evaluation(d, slow, out: Path) -> None:
     open_tab(d, "Evaluation")
     d.find_element(By.CSS_SELECTOR, "#eval-run input").click()
     time.sleep(1)
-    options = d.find_elements(By.CSS_SELECTOR, "ul[role=listbox] li")
-    if options:
-        options[0].click()
+    d.find_element(By.XPATH, "//li[contains(., 'recompose-demo')]").click()
     slow.until(lambda drv: "recompose" in text_of(drv, "#eval-table"))
     time.sleep(2)
     shot(d, out, "evaluation")

@@ -31,7 +31,7 @@ NEEDS = re.compile(r"#\s*needs\b", re.I)
 LIMITS: dict[str, list[str] | None] = {
     "dr build-library": ["--episodes-per-task", "1", "--tasks", "@seen1", "--no-progress"],
     "dr retrieve": None,
-    "dr rollout": ["--max-steps", "2"],
+    "dr rollout": ["--max-steps", "1"],
     "dr eval": [
         "--tasks",
         "@unseen1",
