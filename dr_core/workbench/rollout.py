@@ -121,6 +121,9 @@ class RolloutRunner:
             # follows the variation, and the tab shows the instruction.
             descriptions, _ = env.reset(seed=seed, variation=variation)
             variation = int(env.get_state().get("variation") or 0)
+            # That reset rendered, so this thread holds the renderer's GL context, and an EGL
+            # context is current in one thread only: free it; the rollout thread makes its own.
+            env.close()
             planner = self.ws.planner(task=task, seed=seed, variation=variation)
             pred = self.ws.predictor(predictor, ablation=ablation, planner=planner)
         except DRError:
