@@ -296,34 +296,21 @@ def draw_test_episodes(
     the episode is replayed by resetting with them."""
     from dr_core.envs import make_env
 
-    if env_backend == "rlbench":
-        env = make_env(task, "rlbench")
-        try:
-            out = []
-            for i in range(n):
-                env.reset(seed=seed_base + i)
-                state = env.get_state()
-                out.append(
-                    TestEpisode(
-                        task=task,
-                        index=i,
-                        env_seed=seed_base + i,
-                        variation=int(state.get("variation") or 0),
-                        state={},
-                    )
-                )
-            return out
-        finally:
-            env.close()
-    env = make_env(task, render=False)
+    rlbench = env_backend == "rlbench"
+    env = make_env(task, "rlbench") if rlbench else make_env(task, render=False)
     try:
         out = []
         for i in range(n):
             env.reset(seed=seed_base + i)
             state = env.get_state()
+            variation = int(state.get("variation") or 0)
             out.append(
                 TestEpisode(
-                    task=task, index=i, env_seed=seed_base + i, variation=int(state["variation"]), state=state
+                    task=task,
+                    index=i,
+                    env_seed=seed_base + i,
+                    variation=variation,
+                    state={} if rlbench else state,
                 )
             )
         return out
