@@ -84,17 +84,18 @@ def main(argv: list[str] | None = None) -> int:
         )
     from dr_core.data.paths import default_library_path
     from dr_core.exceptions import DRError
+    from dr_core.methods import llm_settings
     from dr_core.workspace import BackendConfig, Workspace
 
-    # isolation auto: native runtimes answer from a worker process that may crash on its own.
-    llm = {"backend": args.llm, "isolation": "auto"}
-    if args.llm in ("embedded", "default", "smollm2"):
-        llm["runtime"] = args.llm_runtime
-    if args.llm_model:
-        llm["model"] = args.llm_model
-    if args.llm_base_url:
-        llm["base_url"] = args.llm_base_url
     try:
+        # isolation auto: native runtimes answer from a worker process that may crash on its own.
+        llm = llm_settings(
+            args.llm,
+            model=args.llm_model,
+            base_url=args.llm_base_url,
+            runtime=args.llm_runtime,
+            isolation="auto",
+        )
         ws = Workspace(
             args.library or default_library_path(),
             backends=BackendConfig(llm=llm, encoder=args.encoder, planner=args.planner),

@@ -27,6 +27,7 @@ sys.path.insert(0, str(ROOT))
 def main() -> None:
     from dr_core.data.paths import SHIPPED_LIBRARY, copy_library
     from dr_core.envs import task_info, task_names
+    from dr_core.methods import build_planner, build_predictor, session_method
     from dr_core.rollout import run_episode
     from dr_core.workspace import BackendConfig, Workspace
 
@@ -55,8 +56,8 @@ def main() -> None:
         for task in tasks:
             wins, outcomes, t0 = 0, [], time.perf_counter()
             for seed in range(seeds):
-                planner = ws.planner(task=task, seed=seed)
-                pred = ws.predictor(kind, planner=planner)
+                method = session_method(kind, ws)
+                pred = build_predictor(method, ws, build_planner(method, ws, task=task, seed=seed))
                 env = ws.make_env(task, cameras=("front",))
                 try:
                     res = run_episode(env, pred, seed=seed, max_steps=args.max_steps)

@@ -1,17 +1,18 @@
-"""The composition root: one library and the backends around it, built lazily and shared.
+"""The caches around one library: its store, demos, image features, encoders, LLMs and
+skill libraries, built lazily and shared.
 
-The CLI's ``dr rollout``, the dashboard and the evaluation harness all need the same things
-assembled the same way: the library store, its demos and global image features, the LLM, the
-planner, the predictors and envs. :class:`Workspace` builds each on first use and rebuilds what
-depends on labels when they change (:meth:`Workspace.invalidate`).
+The CLI's ``dr rollout``, the dashboard and the evaluation harness all load the same things:
+:class:`Workspace` builds each on first use, keyed by the settings it was built for, and
+rebuilds what depends on labels when they change (:meth:`Workspace.invalidate`). Which
+predictor and planner to build from them is a :class:`dr_core.methods.Method`'s business.
 """
 
 from __future__ import annotations
 
 import json
 import threading
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -19,21 +20,10 @@ import numpy as np
 
 from dr_core.config import DRConfig
 from dr_core.data.records import Demo
-from dr_core.exceptions import ConfigError, DRError
-from dr_core.predictors import (
-    FixedPlanner,
-    ICLConfig,
-    ICLPredictor,
-    Planner,
-    Predictor,
-    PredictorError,
-    Recomposer,
-    SkillLibrary,
-    ablation_config,
-)
+from dr_core.exceptions import ConfigError
+from dr_core.predictors import SkillLibrary
 from dr_core.skills import SkillLabel
 
-PREDICTORS = ("icl", "recompose")
 PLANNERS = ("llm", "expert")
 
 
@@ -122,6 +112,20 @@ class Workspace:
             return tuple(task_info(task).movable_objects)
         except UnknownTaskError:
             return ()
+
+    def grasp_rule(self, task: str | None) -> Any:
+        """The registry's scene of ``task`` and what can be grasped in it (a
+        :class:`~dr_core.planning.agent.GraspRule`), or None where the registry does not know
+        the task."""
+        from dr_core.envs import task_info
+        from dr_core.envs.exceptions import UnknownTaskError
+        from dr_core.planning.agent import GraspRule
+
+        try:
+            info = task_info(task) if task else None
+        except UnknownTaskError:
+            return None
+        return None if info is None else GraspRule(tuple(info.objects), tuple(info.movable_objects))
 
     # -- perception --------------------------------------------------------------------------
     def encoder(self) -> Any:
@@ -229,35 +233,6 @@ class Workspace:
                 plans[key] = tuple(s for s in labelled.skills if s is not None)
             return plans[key]
 
-    def planner(
-        self,
-        *,
-        plan: Sequence[SkillLabel | str] | None = None,
-        task: str | None = None,
-        seed: int | None = None,
-        variation: int | None = None,
-    ) -> Planner:
-        """A given plan (the user's edit), the oracle plan (the scripted expert's labels for
-        this episode, variation included), or the planning agent on the LLM.
-
-        The planning agent plans any task of any env: its objects come from each query's
-        observation, its movable objects from the env's task registry, and its prompt's
-        examples from the nearest seen demos of this library."""
-        if plan is not None:
-            return FixedPlanner(plan, source="given")
-        if self.backends.planner == "expert":
-            if task is None:
-                raise PredictorError("the oracle (expert) plan needs the task (and seed) of the episode")
-            return FixedPlanner(self.expert_plan(task, seed, variation), source="expert")
-        from dr_core.planning import PlanningAgent
-
-        return PlanningAgent(
-            self.llm(),
-            codec=self.codec,
-            movable_objects=self.movable_objects(task),
-            examples=self.plan_examples(),
-        )
-
     def plan_examples(self) -> Any:
         """The library's demos as planning examples (instruction, scene, cleaned labels), one
         index per label generation."""
@@ -271,33 +246,7 @@ class Workspace:
                 cache[key] = PlanExampleIndex.from_demos(self.demos(), self.codec)
             return cache[key]
 
-    def predictor(
-        self,
-        kind: str = "icl",
-        *,
-        ablation: str = "sa-icl",
-        planner: Planner | None = None,
-        icl: ICLConfig | None = None,
-    ) -> Predictor:
-        """``icl`` (the paper's predictor, with one of its ablations) or ``recompose``."""
-        library = self.skill_library()
-        if kind == "icl":
-            cfg = ablation_config(ablation, replace(icl or ICLConfig(), retrieval=self.config.retrieval))
-            return ICLPredictor(library, self.llm(), planner, cfg, name=f"icl/{ablation}")
-        if kind == "recompose":
-            if planner is None:
-                raise PredictorError("the recomposer needs a planner")
-            return Recomposer(library, planner, self.config.retrieval)
-        raise PredictorError(f"unknown predictor {kind!r}; valid: {', '.join(PREDICTORS)}")
-
     def make_env(self, task: str, backend: str = "mujoco", **kwargs: Any) -> Any:
         from dr_core.envs import make_env
 
         return make_env(task, backend, **kwargs)
-
-
-def open_workspace(library: str | Path, config: DRConfig | None = None, **backends: Any) -> Workspace:
-    try:
-        return Workspace(library, config, BackendConfig(**backends))
-    except TypeError as e:
-        raise DRError(f"bad backend settings: {e}") from None

@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
 
     task = task_names("unseen")[0]
     subprocess.run(
-        [*dr, "eval", "--predictor", "recompose", "--tasks", task, "--episodes", "2", "--seeds", "1",
+        [*dr, "eval", "--predictor", "recompose", "--tasks", task, "--episodes", "1", "--seeds", "1",
          "--out", str(runs / "recompose-demo"), "--no-progress"],
         check=True, env=env, cwd=work,
     )  # fmt: skip
@@ -159,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 evaluation(d, slow, args.out)
             except Exception as e:  # a missing shot must not cost the others
-                print(f"warning: no evaluation screenshot ({type(e).__name__})", file=sys.stderr)
+                print(f"warning: no evaluation screenshot ({type(e).__name__}: {e})", file=sys.stderr)
         if "robot" in want:
             open_tab(d, "Real robot and import")
             click(d, "xarm-connect")
@@ -208,15 +208,38 @@ def rollout(d, slow, out: Path) -> None:
 
 
 def evaluation(d, slow, out: Path) -> None:
+    """Pick the run in the dropdown as a user does: open it, click the option (Gradio marks
+    each with role=option and the choice as aria-label), wait for the table."""
     from selenium.webdriver.common.by import By
 
     open_tab(d, "Evaluation")
-    d.find_element(By.CSS_SELECTOR, "#eval-run input").click()
-    time.sleep(1)
-    d.find_element(By.XPATH, "//li[contains(., 'recompose-demo')]").click()
-    slow.until(lambda drv: "recompose" in text_of(drv, "#eval-table"))
+    pick = "#eval-run li[role=option][aria-label$='recompose-demo']"
+    slow.until(lambda drv: _open_dropdown(drv, "#eval-run input", pick))
+    d.find_element(By.CSS_SELECTOR, pick).click()
+    slow.until(lambda drv: value_of(drv, "#eval-run input").endswith("recompose-demo"))
+    slow.until(lambda drv: "recompose" in text_of(drv, "#eval-table") or _toasts(drv))
+    if _toasts(d):
+        raise RuntimeError(f"the Evaluation tab reported: {_toasts(d)}")
     time.sleep(2)
     shot(d, out, "evaluation")
+
+
+def _open_dropdown(d, input_css: str, option_css: str) -> bool:
+    """Click the dropdown open (again, until its options are there: a page still loading the
+    run list re-renders it)."""
+    from selenium.webdriver.common.by import By
+
+    if d.find_elements(By.CSS_SELECTOR, option_css):
+        return True
+    d.find_element(By.CSS_SELECTOR, input_css).click()
+    time.sleep(0.5)
+    return bool(d.find_elements(By.CSS_SELECTOR, option_css))
+
+
+def _toasts(d) -> str:
+    from selenium.webdriver.common.by import By
+
+    return " / ".join(e.text for e in d.find_elements(By.CSS_SELECTOR, ".toast-body"))
 
 
 if __name__ == "__main__":

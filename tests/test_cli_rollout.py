@@ -133,6 +133,7 @@ def test_icl_runs_with_the_default_llm_planner(library, tmp_path, capsys):
     assert first["rotation_rounding"] == "floor" and first["actions"]
 
 
+@pytest.mark.slow  # one rollout per variation of a task
 def test_the_oracle_plan_follows_the_episodes_variation(library, tmp_path, capsys):
     """The README's put_block_on_plate command: the oracle plan names the instruction's block."""
     out = tmp_path / "trace.json"

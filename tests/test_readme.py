@@ -71,6 +71,7 @@ LIMITS: dict[str, list[str] | None] = {
     "python3 benchmarks/bench_pickle_bombs.py": None,
     "python3 benchmarks/bench_eval.py": ["--tasks", "@unseen1", "--episodes", "1", "--workers", "1"],
     "python3 -m dr_core.llm.probe": ["--tokens", "4"],
+    "python3 benchmarks/bench_library_load.py": ["--repeat", "1"],
 }
 SETUP_APP = "bash scripts/setup.sh app && .venv/bin/python app.py"
 SETUP_TEST = "bash scripts/setup.sh test && .venv/bin/python -m pytest"

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from dr_core.methods import MethodError, build_planner, build_predictor, session_method
 from dr_core.predictors import PredictorError
 from dr_core.workspace import BackendConfig, Workspace
 
@@ -31,6 +32,7 @@ def test_views_share_demos_and_models(ws):
     assert view.features() is None  # no encoder: retrieval by plan similarity alone
 
 
+@pytest.mark.slow  # EfficientNet-Lite0 over every demo image on the CPU
 def test_features_are_computed_once_and_cached_on_disk(ws):
     pytest.importorskip("torch")
     f = ws.features()
@@ -47,11 +49,23 @@ def test_expert_plan_and_predictors(ws):
     assert plan and all(hasattr(s, "verb") for s in plan)
     assert ws.expert_plan(task, 0) is plan  # cached
     view = ws.derive(backends=BackendConfig(encoder="none", planner="expert"))
-    rec = view.predictor("recompose", planner=view.planner(task=task, seed=0))
-    assert rec.name == "recompose"
-    with pytest.raises(PredictorError, match="valid: icl, recompose"):
-        view.predictor("magic")
+    method = session_method("recompose", view)
+    rec = build_predictor(method, view, build_planner(method, view, task=task, seed=0))
+    assert rec.name == "recompose" and rec.selection == "dual"
+    with pytest.raises(MethodError, match="valid: bs, ddl, cdl, sa-icl, recompose"):
+        session_method("magic", view)
     with pytest.raises(PredictorError, match="needs the task"):
-        view.planner()
+        build_planner(method, view)
     with pytest.raises(Exception, match="valid: llm, expert"):
         BackendConfig(planner="oracle")
+
+
+def test_the_recomposer_honours_its_ablation(ws):
+    """The dashboard's recomposer once ignored the ablation the evaluation honoured."""
+    from dr_core.envs import task_names
+
+    view = ws.derive(backends=BackendConfig(encoder="none", planner="expert"))
+    method = session_method("recompose/bs", view)
+    planner = build_planner(method, view, task=task_names("unseen")[0], seed=0)
+    rec = build_predictor(method, view, planner)
+    assert (rec.selection, rec.name) == ("random", "recompose/bs")

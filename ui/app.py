@@ -6,6 +6,7 @@ from pathlib import Path
 
 import gradio as gr
 
+from ui import images
 from ui.context import UIContext
 from ui.tabs import evaluation, library, retrieval, robot, rollout, settings
 
@@ -13,11 +14,14 @@ TITLE = "Decompose & Recompose"
 # The robot's stop button must be impossible to miss.
 CSS = (
     "#xarm-stop {background: #c62828 !important; color: #fff !important; font-size: 22px; min-height: 64px;}"
+    # A keyframe fills its panel, so a 128 px feature image is scaled up rather than shown tiny.
+    " #kf-image img {width: 100%; height: 100%; object-fit: contain;}"
 )
 
 
 def build_app(ctx: UIContext) -> gr.Blocks:
     """The dashboard over ``ctx.ws``'s library. Launch with :func:`launch_kwargs`."""
+    images.install()  # array images (the rollout's camera strip) reach the cache whole
     with gr.Blocks(title=TITLE) as app:
         gr.Markdown(f"## {TITLE} · library `{ctx.ws.root}` · {len(ctx.ws.demos())} demos")
         with gr.Tab("Library and labels", id="library"):
@@ -27,7 +31,7 @@ def build_app(ctx: UIContext) -> gr.Blocks:
         with gr.Tab("Rollout", id="rollout"):
             rollout.build(ctx)
         with gr.Tab("Evaluation", id="evaluation"):
-            evaluation.build(ctx)
+            evaluation.build(ctx, app)
         with gr.Tab("Real robot and import", id="robot"):
             robot.build(ctx)
         with gr.Tab("Settings", id="settings"):

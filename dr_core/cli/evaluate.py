@@ -22,8 +22,8 @@ from dr_core.config import DRConfig
 from dr_core.data.paths import default_library_path
 from dr_core.evaluation.exceptions import EvalError
 from dr_core.evaluation.grids import GRIDS
-from dr_core.evaluation.protocol import PREDICTORS
 from dr_core.llm.recording import RECORD_MODES
+from dr_core.methods import PREDICTORS
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -8,10 +8,10 @@ import sys
 from pathlib import Path
 
 from dr_core.config import DRConfig
+from dr_core.importers.batch import import_rlbench
 from dr_core.importers.rlbench import (
     CAMERAS,
     RLBenchImportConfig,
-    import_rlbench,
     load_object_names,
     save_to_library,
 )

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
 from dr_core.config import DRConfig
 from dr_core.data.paths import default_library_path
+from dr_core.methods import ABLATIONS, PLANNERS, PREDICTORS, llm_settings
 from dr_core.prompting import PROMPT_STYLES
 from dr_core.rollout import run_episode
-from dr_core.workspace import PLANNERS, PREDICTORS, BackendConfig, Workspace
+from dr_core.workspace import BackendConfig, Workspace
 
 
 def add_backend_arguments(p: argparse.ArgumentParser) -> None:
@@ -60,16 +62,14 @@ def add_backend_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def backends_from_args(args: argparse.Namespace) -> BackendConfig:
-    llm: dict[str, str] = {"backend": args.llm}
-    if args.llm_runtime != "auto":
-        llm["runtime"] = args.llm_runtime
-    if args.llm_model:
-        llm["model"] = args.llm_model
-    if args.llm_base_url:
-        llm["base_url"] = args.llm_base_url
-    if getattr(args, "record", None):
-        llm["record_path"] = str(args.record)
-        llm["record_mode"] = args.record_mode
+    llm = llm_settings(
+        args.llm,
+        model=args.llm_model,
+        base_url=args.llm_base_url,
+        runtime=args.llm_runtime,
+        record_path=getattr(args, "record", None),
+        record_mode=args.record_mode,
+    )
     return BackendConfig(llm=llm, encoder=args.encoder, planner=args.planner)
 
 
@@ -91,7 +91,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--library", type=Path, default=None, help="library directory (default: the shipped one)")
     p.add_argument("--predictor", default="icl", choices=PREDICTORS)
-    p.add_argument("--ablation", default="sa-icl", help="for icl: bs, ddl, cdl or sa-icl (the full method)")
+    p.add_argument(
+        "--ablation",
+        default="sa-icl",
+        choices=list(ABLATIONS),
+        help="the paper's component table: bs, ddl, cdl or sa-icl (the full method); the "
+        "recomposer takes its demo selection",
+    )
     p.add_argument("--plan", help='use this plan instead of the planner\'s, e.g. "Reach[a], Grasp[a], ..."')
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--variation", type=int, default=None)
@@ -109,6 +115,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dr_core.methods import build_planner, build_predictor, parse_method, session_method
     from dr_core.skills import parse_plan
 
     cfg = DRConfig.from_cli(args)
@@ -123,17 +130,18 @@ def run(args: argparse.Namespace) -> int:
         except BaseException:
             env.close()
             raise
-        from dr_core.predictors import ICLConfig
-
         try:
-            planner = ws.planner(
+            method = session_method(parse_method(f"{args.predictor}/{args.ablation}"), ws)
+            method = replace(method, prompt_style=args.prompt_style)
+            planner = build_planner(
+                method,
+                ws,
                 plan=parse_plan(args.plan) if args.plan else None,
                 task=args.task,
                 seed=args.seed,
                 variation=variation,
             )
-            icl = ICLConfig(prompt_style=args.prompt_style)
-            predictor = ws.predictor(args.predictor, ablation=args.ablation, planner=planner, icl=icl)
+            predictor = build_predictor(method, ws, planner)
             result = run_episode(
                 env,
                 predictor,

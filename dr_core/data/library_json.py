@@ -12,7 +12,6 @@ import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from dr_core.config import CodecConfig
 from dr_core.data.records import Demo
@@ -80,10 +79,3 @@ def load_library_json(path: str | Path) -> LibraryFile:
         raise LibraryError(f"{path}: bad codec settings: {e}") from None
     movable = {k: tuple(v) for k, v in data.get("movable_objects", {}).items()}
     return LibraryFile(demos=tuple(demos), codec=codec, movable_objects=movable)
-
-
-def library_summary(lib: LibraryFile) -> dict[str, Any]:
-    tasks: dict[str, int] = {}
-    for d in lib.demos:
-        tasks[d.task] = tasks.get(d.task, 0) + 1
-    return {"demos": len(lib.demos), "tasks": tasks}

@@ -10,7 +10,7 @@
 """
 
 from dr_core.evaluation.exceptions import EvalError
-from dr_core.evaluation.grids import COMPONENTS, GRIDS, Method, build_predictor, make_grid
+from dr_core.evaluation.grids import COMPONENTS, GRIDS, make_grid
 from dr_core.evaluation.protocol import (
     EvalConfig,
     TestEpisode,
@@ -21,6 +21,7 @@ from dr_core.evaluation.protocol import (
 from dr_core.evaluation.report import build_report, summarize, to_markdown, write_report
 from dr_core.evaluation.runner import EpisodeWorker, RunOutcome, WorkUnit, run_evaluation, work_units
 from dr_core.evaluation.store import EpisodeRow, RunStore, code_version, record_path
+from dr_core.methods import Method, build_predictor
 
 __all__ = [
     "COMPONENTS",

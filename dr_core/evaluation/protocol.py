@@ -21,9 +21,8 @@ import numpy as np
 
 from dr_core.config import DRConfig
 from dr_core.evaluation.exceptions import EvalError
+from dr_core.methods import ABLATIONS, PLANNERS, PREDICTORS
 
-PREDICTORS = ("icl", "recompose")
-PLANNERS = ("llm", "expert")
 EPISODE_SEED_BASE = 10_000  # far from the library builder's demo seeds, so no test scene is a demo's
 
 
@@ -32,7 +31,7 @@ ENVS = ("mujoco", "rlbench")
 
 def _rlbench_tasks(items: list[str]) -> tuple[str, ...]:
     """AGNOSTOS task names (RLBench's spelling) from its splits or a list."""
-    from dr_core.envs.rlbench_adapter import AGNOSTOS_TASKS, agnostos_tasks
+    from dr_core.envs.agnostos import AGNOSTOS_TASKS, agnostos_tasks
 
     splits = {
         "seen": agnostos_tasks("seen"),
@@ -124,7 +123,6 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         from dr_core.evaluation.grids import GRIDS
-        from dr_core.predictors.icl import ABLATIONS
         from dr_core.prompting import PROMPT_STYLES
 
         if self.env not in ENVS:

@@ -19,9 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from dr_core.evaluation.grids import RANDOM_SEED_BASE, SELECTION_OF, make_grid
+from dr_core.evaluation.grids import make_grid
 from dr_core.evaluation.protocol import EvalConfig, draw_test_episodes
 from dr_core.evaluation.report import task_level
+from dr_core.methods import RANDOM_SEED_BASE, Method, build_planner
 from dr_core.retrieval import DualLibraryRetriever, coverage_tokens
 
 
@@ -94,7 +95,7 @@ def _configurations(config: EvalConfig) -> list[dict[str, Any]]:
     out: dict[tuple[str, int, int], dict[str, Any]] = {}
     for m in make_grid(config):
         r = replace(base, **dict(m.retrieval))
-        selection = SELECTION_OF.get(m.ablation, "dual") if config.grid == "components" else "dual"
+        selection = m.selection if config.grid == "components" else "dual"
         key = (selection, r.k_sim, r.k_cov)
         out.setdefault(key, {"name": m.name, "selection": selection, "k_sim": r.k_sim, "k_cov": r.k_cov})
     return list(out.values())
@@ -120,8 +121,13 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
     }
     demo_plans = [tuple(str(s) for s in d.skills if s is not None) for d in demos]
     per_task: dict[str, Any] = {}
+    skipped: dict[str, str] = {}  # task -> why it could not be measured (the others still are)
     for task in config.tasks:
-        env = ws.make_env(task, render=config.encoder != "none")
+        try:
+            env = ws.make_env(task, render=config.encoder != "none")
+        except Exception as e:  # noqa: BLE001 - one broken task must not lose the others
+            skipped[task] = f"{type(e).__name__}: {e}"
+            continue
         rec: dict[str, list[float]] = {c["name"]: [] for c in configs}
         rnd: dict[str, list[float]] = {c["name"]: [] for c in configs}
         cov: dict[str, list[dict[str, float]]] = {c["name"]: [] for c in configs}
@@ -132,7 +138,9 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
             for ep in draw_test_episodes(task, config.episodes, config.episode_seed_base):
                 descriptions, obs = env.reset(state=ep.state)
                 expert = ws.expert_plan(task, ep.env_seed, ep.variation)
-                planner = ws.planner(task=task, seed=ep.env_seed, variation=ep.variation)
+                planner = build_planner(
+                    Method(planner=config.planner), ws, task=task, seed=ep.env_seed, variation=ep.variation
+                )
                 try:
                     plan = list(planner.plan(descriptions[0] if descriptions else "", obs))
                 except Exception:  # noqa: BLE001 - a failed plan retrieves with nothing
@@ -172,6 +180,9 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
                     rec[c["name"]].append(
                         rnd[c["name"]][-1] if chosen is None else _recall(target, demos, chosen)
                     )
+        except Exception as e:  # noqa: BLE001 - one broken task must not lose the others
+            skipped[task] = f"{type(e).__name__}: {e}"
+            continue
         finally:
             env.close()
         per_task[task] = {
@@ -212,6 +223,7 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
         "config": config.to_dict(),
         "configurations": configs,
         "tasks": per_task,
+        "skipped": skipped,
         "summary": summary,
         "plan_match": plan,
         "planner": config.planner,
@@ -282,6 +294,8 @@ def quality_markdown(result: dict[str, Any]) -> str:
     )
     lines.append("")
     lines += _coverage_lines(result)
+    for task, why in (result.get("skipped") or {}).items():
+        lines.append(f"- **{task} not measured**: {why}")
     return "\n".join(lines)
 
 

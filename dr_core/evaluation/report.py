@@ -31,7 +31,7 @@ def task_level(task: str) -> int | None:
     try:
         return task_info(task).level
     except UnknownTaskError:
-        from dr_core.envs.rlbench_adapter import agnostos_split
+        from dr_core.envs.agnostos import agnostos_split
 
         return agnostos_split(task)[1]
 

@@ -24,10 +24,11 @@ from pathlib import Path
 from typing import Any
 
 from dr_core.evaluation.exceptions import EvalError
-from dr_core.evaluation.grids import Method, build_predictor, make_grid
+from dr_core.evaluation.grids import make_grid
 from dr_core.evaluation.protocol import EvalConfig, TestEpisode, load_or_draw_test_episodes
 from dr_core.evaluation.store import HARNESS_ERROR, EpisodeRow, RunStore, record_path
 from dr_core.llm.recording import RECORD_MODES
+from dr_core.methods import Method, build_planner, build_predictor, method_view
 
 RAY_INSTALL = "pip install 'ray[default]'"
 
@@ -120,15 +121,12 @@ class EpisodeWorker:
 
     def _view(self, m: Method, unit: WorkUnit) -> Any:
         from dr_core.llm.recording import RecordingClient
-        from dr_core.workspace import BackendConfig
 
         # Native runtimes answer from a worker process: a llama.cpp crash fails one episode
         # (its row records the error and --resume retries it), not the whole run.
-        llm_spec = {"isolation": "auto", **m.llm}
-        planner = m.planner or self.config.planner
-        backends = BackendConfig(llm=llm_spec, encoder=m.encoder, planner=planner)
-        view = self.workspace.derive(config=m.dr_config(self.config.dr_config), backends=backends)
-        if m.uses_llm_for_actions or planner == "llm":
+        view = method_view(replace(m, llm={"isolation": "auto", **m.llm}), self.workspace)
+        backends = view.backends
+        if m.uses_llm_for_actions or m.planner == "llm":
             # The model is built once per worker, behind one memo of greedy replies (the same
             # prompt under another seed is answered once); each episode gets its own reply file.
             key = json.dumps(dict(m.llm), sort_keys=True, default=str)
@@ -152,8 +150,8 @@ class EpisodeWorker:
         try:
             m = self.methods[unit.method]
             view = self._view(m, unit)
-            planner = view.planner(task=unit.task, seed=ep.env_seed, variation=ep.variation)
-            predictor = build_predictor(m, view, planner, unit.seed, prompt_style=self.config.prompt_style)
+            planner = build_planner(m, view, task=unit.task, seed=ep.env_seed, variation=ep.variation)
+            predictor = build_predictor(m, view, planner, seed=unit.seed)
             env = self._env(unit.task, render=m.encoder != "none")
             result = run_episode(
                 env,

@@ -1,14 +1,12 @@
 """Importers that turn external demo datasets into library records (RLBench / AGNOSTOS)."""
 
+from dr_core.importers.batch import EpisodeProblem, ImportReport, import_rlbench
 from dr_core.importers.exceptions import RLBenchImportError, UnsafePickleError
 from dr_core.importers.rlbench import (
-    EpisodeProblem,
     EpisodeRef,
-    ImportReport,
     RLBenchImportConfig,
     find_episodes,
     import_episode,
-    import_rlbench,
     load_object_names,
     save_to_library,
 )

@@ -40,6 +40,7 @@ from dr_core.llm.exceptions import (
     ReplayMissError,
 )
 from dr_core.llm.llama_cpp_local import LlamaCppClient
+from dr_core.llm.logprobs import LogprobsClient, TokenAlternative, TokenLogprobs, action_integers
 from dr_core.llm.openai_compat import OpenAICompatClient
 from dr_core.llm.recording import RecordingClient, ReplyStore
 from dr_core.llm.registry import BACKENDS, LLMSpec, make_llm
@@ -68,6 +69,7 @@ __all__ = [
     "LLMSpec",
     "LLMTimeoutError",
     "LlamaCppClient",
+    "LogprobsClient",
     "OpenAICompatClient",
     "OutputConstraint",
     "RecordingClient",
@@ -75,8 +77,11 @@ __all__ = [
     "ReplyStore",
     "SkillLabelConstraint",
     "SkillPlanConstraint",
+    "TokenAlternative",
+    "TokenLogprobs",
     "TransformersClient",
     "TransformersVLMClient",
+    "action_integers",
     "make_embedded",
     "make_llm",
     "request_key",

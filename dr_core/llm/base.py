@@ -24,6 +24,7 @@ from dr_core.llm.exceptions import ConstraintFailedError, ConstraintViolation, L
 
 if TYPE_CHECKING:
     from dr_core.llm.constraints import OutputConstraint
+    from dr_core.llm.token_logprobs import TokenLogprobs
 
 ROLES = ("system", "user", "assistant")
 
@@ -72,6 +73,7 @@ class GenerationSettings:
     top_p: float = 1.0
     seed: int | None = 0
     stop: tuple[str, ...] = ()
+    top_logprobs: int = 0  # > 0: fill Completion.logprobs with this many alternatives per token
 
     def __post_init__(self) -> None:
         if self.max_new_tokens < 1:
@@ -80,16 +82,20 @@ class GenerationSettings:
             raise LLMConfigError(f"temperature must be >= 0 (0 = greedy), got {self.temperature}")
         if not 0 < self.top_p <= 1:
             raise LLMConfigError(f"top_p must be in (0, 1], got {self.top_p}")
+        if not 0 <= self.top_logprobs <= 20:
+            raise LLMConfigError(f"top_logprobs must be in 0..20 (0 = off), got {self.top_logprobs}")
         object.__setattr__(self, "stop", tuple(self.stop))
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["stop"] = list(self.stop)
+        if not self.top_logprobs:  # left out when off: record keys made before it stay valid
+            d.pop("top_logprobs")
         return d
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> GenerationSettings:
-        known = {"max_new_tokens", "temperature", "top_p", "seed", "stop"}
+        known = {"max_new_tokens", "temperature", "top_p", "seed", "stop", "top_logprobs"}
         unknown = set(d) - known
         if unknown:
             raise LLMConfigError(
@@ -119,19 +125,28 @@ class Completion:
     guided: str | None = None  # how the grammar was enforced: "logits", "structured_outputs", ...
     replayed: bool = False
     value: Any = field(default=None, compare=False)
+    # One entry per generated token when GenerationSettings.top_logprobs > 0 and the backend
+    # gives them (dr_core.llm.logprobs); None otherwise.
+    logprobs: tuple[TokenLogprobs, ...] | None = field(default=None, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (``value`` is left out: it is re-parsed from ``text`` on replay)."""
-        d = asdict(self)
-        d.pop("value")
+        from dr_core.llm.token_logprobs import logprobs_to_list
+
+        d = {f: getattr(self, f) for f in self.__dataclass_fields__ if f not in ("value", "logprobs")}
         d["errors"] = list(self.errors)
+        if self.logprobs is not None:
+            d["logprobs"] = logprobs_to_list(self.logprobs)
         return d
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Completion:
+        from dr_core.llm.token_logprobs import logprobs_from_list
+
         known = {f for f in cls.__dataclass_fields__ if f != "value"}
         kw = {k: v for k, v in d.items() if k in known}
         kw["errors"] = tuple(kw.get("errors", ()))
+        kw["logprobs"] = logprobs_from_list(kw.get("logprobs"))
         return cls(**kw)
 
 

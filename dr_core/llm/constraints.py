@@ -38,6 +38,7 @@ from dr_core.llm.schema import (
     string_list_schema,
     string_schema,
 )
+from dr_core.llm.token_vocab import TokenVocab, token_vocab
 from dr_core.skills import SkillLabel, Vocabulary, default_vocabulary, parse_plan
 
 _SEP = seq(",", opt(" "))  # ", " or "," between items
@@ -261,7 +262,9 @@ def _check_objects(objects: Collection[str]) -> tuple[str, ...]:
 MAX_OBJECTS_FOR_PAIRS = 12
 
 
-def _label_grammar(vocab: Vocabulary, objects: Sequence[str]) -> Node:
+def _label_grammar(vocab: Vocabulary, objects: Sequence[str], graspable: Sequence[str] | None = None) -> Node:
+    """Labels over ``objects``; with ``graspable`` given, the grasp verb takes only those (and
+    is left out when there are none: nothing in the scene can be picked up)."""
     obj = alt(*objects)
     if 1 < len(objects) <= MAX_OBJECTS_FOR_PAIRS:
         pair = alt(*[seq(a, _SEP, alt(*[b for b in objects if b != a])) for a in objects])
@@ -271,8 +274,12 @@ def _label_grammar(vocab: Vocabulary, objects: Sequence[str]) -> Node:
         one_or_pair = seq(obj, opt(seq(_SEP, obj)))
     by_arity: dict[tuple[int, ...], list[str]] = {}
     for spec in vocab:
+        if graspable is not None and spec.name == vocab.grasp_verb:
+            continue
         by_arity.setdefault(tuple(sorted(spec.arity)), []).append(spec.name)
     forms = []
+    if graspable:
+        forms.append(seq(vocab.grasp_verb, "[", alt(*graspable), "]"))
     for arity, verbs in sorted(by_arity.items()):
         v = alt(*verbs)
         if arity == (1,):
@@ -302,9 +309,12 @@ class SkillPlanConstraint(GrammarConstraint):
         vocabulary: Vocabulary | None = None,
         max_steps: int = 12,
         min_steps: int = 1,
+        graspable: Collection[str] | None = None,
     ):
         self.vocabulary = vocabulary or default_vocabulary()
         self.objects = _check_objects(objects)
+        # None: any scene object may be grasped; a collection (maybe empty): only those.
+        self.graspable = None if graspable is None else tuple(o for o in self.objects if o in set(graspable))
         if not 1 <= min_steps <= max_steps:
             raise LLMConfigError(f"need 1 <= min_steps <= max_steps, got min={min_steps} max={max_steps}")
         self.max_steps = max_steps
@@ -314,18 +324,24 @@ class SkillPlanConstraint(GrammarConstraint):
             f"Verb[obj1, obj2] with verbs from {', '.join(self.vocabulary.names)} and objects from "
             f"{', '.join(self.objects)}"
         )
+        if self.graspable is not None:
+            self.description += (
+                f"; {self.vocabulary.grasp_verb} only on {', '.join(self.graspable)}"
+                if self.graspable
+                else f"; no {self.vocabulary.grasp_verb} (nothing in the scene can be grasped)"
+            )
 
     def grammar(self) -> Node:
-        label = _label_grammar(self.vocabulary, self.objects)
+        label = _label_grammar(self.vocabulary, self.objects, self.graspable)
         return seq(label, Rep(seq(_SEP, label), self.min_steps - 1, self.max_steps - 1))
 
     def json_schema(self) -> dict[str, Any]:
         """An array of label strings, each matching the label grammar."""
-        label = _label_grammar(self.vocabulary, self.objects)
+        label = _label_grammar(self.vocabulary, self.objects, self.graspable)
         return string_list_schema(label, self.min_steps, self.max_steps)
 
     def json_grammar(self) -> Node:
-        label = json_string_form(_label_grammar(self.vocabulary, self.objects))
+        label = json_string_form(_label_grammar(self.vocabulary, self.objects, self.graspable))
         return json_array_form(label, self.min_steps, self.max_steps)
 
     def validate(self, text: str) -> tuple[SkillLabel, ...]:
@@ -355,6 +371,15 @@ class SkillPlanConstraint(GrammarConstraint):
                 raise ConstraintViolation(
                     f"plan step {i + 1} ({lab}): object(s) {unknown} are not in the scene; "
                     f"scene objects: {', '.join(self.objects)}"
+                )
+            if (
+                self.graspable is not None
+                and lab.verb == self.vocabulary.grasp_verb
+                and lab.objects[0] not in self.graspable
+            ):
+                raise ConstraintViolation(
+                    f"plan step {i + 1} ({lab}): {lab.objects[0]!r} cannot be grasped; graspable: "
+                    f"{', '.join(self.graspable) or 'none (use another verb)'}"
                 )
         return tuple(labels)
 
@@ -448,91 +473,13 @@ def _short(text: str, n: int = 160) -> str:
 # -- local enforcement: token index + logits processor -------------------------------------------
 
 
-def _bytes_to_unicode() -> dict[int, str]:
-    # The GPT-2 byte-level BPE alphabet: printable bytes map to themselves, the rest to 256+.
-    bs = list(range(ord("!"), ord("~") + 1)) + list(range(ord("¡"), ord("¬") + 1))
-    bs += list(range(ord("®"), ord("ÿ") + 1))
-    cs = bs[:]
-    n = 0
-    for b in range(256):
-        if b not in bs:
-            bs.append(b)
-            cs.append(256 + n)
-            n += 1
-    return dict(zip(bs, map(chr, cs), strict=True))
-
-
-class TokenIndex:
-    """The text of every ordinary token of a tokenizer, and a trie of them per alphabet.
-
-    Token text is recovered exactly for byte-level BPE (GPT-2, Llama-3, Qwen, SmolLM) and
-    SentencePiece vocabularies; tokens that are partial UTF-8 sequences are left out (a grammar
-    over ASCII never needs them).
-    """
-
-    def __init__(self, tokenizer: Any):
-        special = set(getattr(tokenizer, "all_special_ids", []) or [])
-        vocab: dict[str, int] = tokenizer.get_vocab()
-        pieces = list(vocab)
-        byte_level = any("Ġ" in p for p in pieces)
-        sentencepiece = not byte_level and any(p.startswith("▁") for p in pieces)
-        decoder = {c: b for b, c in _bytes_to_unicode().items()}
-        self.texts: dict[int, str] = {}
-        for piece, tid in vocab.items():
-            if tid in special:
-                continue
-            text: str | None
-            if byte_level:
-                try:
-                    text = bytes(decoder[c] for c in piece).decode("utf-8")
-                except (KeyError, UnicodeDecodeError):
-                    text = None
-            elif sentencepiece:
-                text = None if re.fullmatch(r"<0x[0-9A-Fa-f]{2}>", piece) else piece.replace("▁", " ")
-            else:
-                text = tokenizer.decode([tid])
-            if text:
-                self.texts[tid] = text
-        self._tries: dict[frozenset[str], dict] = {}
-
-    def trie(self, alphabet: frozenset[str]) -> dict:
-        """Trie of the tokens spelled only with ``alphabet``: {char: node}, ids under key None."""
-        t = self._tries.get(alphabet)
-        if t is None:
-            t = {}
-            for tid, text in self.texts.items():
-                if all(c in alphabet for c in text):
-                    node = t
-                    for c in text:
-                        node = node.setdefault(c, {})
-                    node.setdefault(None, []).append(tid)
-            self._tries[alphabet] = t
-        return t
-
-
-# Weak keys: an index lives as long as its tokenizer (an id()-keyed dict could hand a stale
-# index to a new tokenizer that reuses a freed id).
-_TOKEN_INDEX: weakref.WeakKeyDictionary[Any, TokenIndex] = weakref.WeakKeyDictionary()
-
-
-def token_index(tokenizer: Any) -> TokenIndex:
-    """The (per-process cached) :class:`TokenIndex` of a tokenizer object."""
-    try:
-        idx = _TOKEN_INDEX.get(tokenizer)
-    except TypeError:  # not weak-referenceable: no caching
-        return TokenIndex(tokenizer)
-    if idx is None:
-        idx = _TOKEN_INDEX[tokenizer] = TokenIndex(tokenizer)
-    return idx
-
-
 # automaton -> {(id(index), eos): (index, successors, allowed)}; the index is kept to detect id reuse.
 _STEP_TABLES: weakref.WeakKeyDictionary[
     Automaton, dict[tuple[int, tuple[int, ...]], tuple[Any, dict, dict]]
 ] = weakref.WeakKeyDictionary()
 
 
-def _step_tables(automaton: Automaton, index: TokenIndex, eos: tuple[int, ...]) -> tuple[dict, dict]:
+def _step_tables(automaton: Automaton, index: TokenVocab, eos: tuple[int, ...]) -> tuple[dict, dict]:
     """The (successors, allowed ids) tables of an automaton under a token index. Keyed by the
     index's id while the index lives (an index is kept as long as its tokenizer)."""
     with _AUTOMATA_LOCK:
@@ -567,7 +514,7 @@ class GrammarLogitsProcessor:
         max_new_tokens: int | None = None,
     ):
         self.automaton = constraint.automaton()
-        self.index = token_index(tokenizer)
+        self.index = token_vocab(tokenizer)
         self.trie = self.index.trie(self.automaton.alphabet)
         self.eos = [int(e) for e in eos_token_ids]
         if not self.eos:

@@ -33,6 +33,7 @@ from typing import Any
 from dr_core.llm.base import BaseClient, ChatMessage, Completion, GenerationSettings
 from dr_core.llm.constraints import OutputConstraint, grammar_processor
 from dr_core.llm.exceptions import BackendUnavailableError, LLMConfigError, LLMError
+from dr_core.llm.logprobs import LogprobRecorder, requested
 
 INSTALL_HINT = "pip install llama-cpp-python (it compiles llama.cpp: a C++ compiler and ~5 minutes)"
 THREADS_ENV = "DR_LLM_THREADS"  # threads per process; the evaluation pool sets it per worker
@@ -326,20 +327,21 @@ class LlamaCppClient(BaseClient):
                     "or a larger n_ctx"
                 )
             reused = self._restore_prefix(llm, tokens)
-            procs = None
+            proc = None
             if constraint is not None:
-                procs = llama_cpp.LogitsProcessorList(
-                    [
-                        grammar_processor(  # the masks, or xgrammar with DR_GRAMMAR_ENGINE
-                            constraint,
-                            loaded.vocab,
-                            [llm.token_eos()],
-                            prompt_len=len(tokens),
-                            max_new_tokens=settings.max_new_tokens,
-                            scores="numpy",
-                        )
-                    ]
+                proc = grammar_processor(  # the masks, or xgrammar with DR_GRAMMAR_ENGINE
+                    constraint,
+                    loaded.vocab,
+                    [llm.token_eos()],
+                    prompt_len=len(tokens),
+                    max_new_tokens=settings.max_new_tokens,
+                    scores="numpy",
                 )
+            recorder = None
+            if requested(settings):  # read the raw scores before the mask (llama.cpp's own
+                # logprobs need logits_all=True: a logits buffer of n_ctx x vocab floats)
+                proc = recorder = LogprobRecorder(requested(settings), len(tokens), proc)
+            procs = llama_cpp.LogitsProcessorList([proc]) if proc is not None else None
             try:
                 out = llm.create_completion(
                     tokens,
@@ -358,6 +360,10 @@ class LlamaCppClient(BaseClient):
                 raise LLMError(f"{self.model}: generation failed ({type(e).__name__}: {e})") from e
             if self.states is not None and reused < len(tokens) - 1:
                 self.states.put(llm.input_ids[: llm.n_tokens].tolist(), llm.save_state())
+            logprobs = None
+            if recorder is not None:
+                first = out["choices"][0]
+                logprobs = _llama_logprobs(llm, recorder, first["text"], first.get("finish_reason"))
         choice = out["choices"][0]
         usage = out.get("usage", {})
         return Completion(
@@ -370,6 +376,7 @@ class LlamaCppClient(BaseClient):
             finish_reason=choice.get("finish_reason"),
             cached_prefix_tokens=reused,
             guided="logits" if constraint is not None else None,
+            logprobs=logprobs,
         )
 
     def _restore_prefix(self, llm: Any, tokens: list[int]) -> int:
@@ -386,8 +393,34 @@ class LlamaCppClient(BaseClient):
         return live
 
 
+def _llama_logprobs(llm: Any, rec: LogprobRecorder, text: str, finish: str | None) -> tuple:
+    """The recorder's steps as TokenLogprobs. llama.cpp never evaluates the last token it
+    draws, so that one is found from the reply text: the end token when nothing is left over,
+    else the top alternative (or the single token) that spells the rest."""
+
+    def piece(tid: int) -> str:
+        return llm.detokenize([tid]).decode("utf-8", "replace") if tid != llm.token_eos() else ""
+
+    def prefix(ids: Sequence[int]) -> str:
+        return llm.detokenize(list(ids)).decode("utf-8", "replace") if ids else ""
+
+    if rec.steps:
+        rest = text[len(prefix([t for t, _ in rec.chosen])) :]
+        last = None
+        if not rest and finish == "stop":
+            last = llm.token_eos()
+        elif rest:
+            top = [int(t) for t in rec.steps[-1][0]]
+            last = next((t for t in top if piece(t) == rest), None)
+            if last is None:
+                ids = llm.tokenize(rest.encode("utf-8"), add_bos=False, special=False)
+                last = ids[0] if len(ids) == 1 else None
+        rec.finish(last)
+    return rec.result(piece, prefix, text)
+
+
 class GGUFVocab:
-    """What :class:`~dr_core.llm.constraints.TokenIndex` reads from a tokenizer, from a loaded
+    """What :class:`~dr_core.llm.token_vocab.TokenVocab` reads from a tokenizer, from a loaded
     llama.cpp model: each token's text (control tokens and partial UTF-8 pieces come out empty
     and are left out)."""
 

@@ -28,6 +28,10 @@ constraint's one grammar (:mod:`dr_core.llm.constraints`):
   that worked is kept per server, model and kind of constraint (:func:`detected_mode`), for
   every client of that server in the process, and named in ``Completion.guided``.
 
+With ``GenerationSettings(top_logprobs=k)`` the request asks for ``logprobs`` /
+``top_logprobs`` and ``Completion.logprobs`` holds what the server gives (None where it gives
+none; a server that refuses the fields is asked again without them).
+
 Whatever the mode, the reply is validated and a bad one is retried with the error fed back
 (bounded by ``max_attempts``), so a server that honours none of the forms still gives valid
 replies or a clear :class:`~dr_core.llm.exceptions.ConstraintFailedError`.
@@ -49,6 +53,7 @@ from typing import Any
 from dr_core.llm.base import BaseClient, ChatMessage, Completion, GenerationSettings, image_bytes
 from dr_core.llm.constraints import OutputConstraint
 from dr_core.llm.exceptions import LLMConfigError, LLMConnectionError, LLMServerError, LLMTimeoutError
+from dr_core.llm.logprobs import from_openai, requested
 
 ENV_BASE_URL = "DR_LLM_BASE_URL"
 ENV_MODEL = "DR_LLM_MODEL"
@@ -166,6 +171,7 @@ class OpenAICompatClient(BaseClient):
         self.retry_backoff_s = retry_backoff_s
         self.extra_body = dict(extra_body or {})
         self.probes: list[tuple[str, str]] = []  # (mode, outcome) of each mode "auto" passed over
+        self._logprobs_refused = False
 
     def __repr__(self) -> str:
         return f"OpenAICompatClient(base_url={self.base_url!r}, model={self.model!r}, guided={self.guided!r})"
@@ -231,8 +237,23 @@ class OpenAICompatClient(BaseClient):
             body["seed"] = settings.seed
         if settings.stop:
             body["stop"] = list(settings.stop)
+        if requested(settings) and not self._logprobs_refused:
+            body.update(logprobs=True, top_logprobs=requested(settings))
         body.update(self.extra_body)
         return body
+
+    def _chat(self, body: dict[str, Any], *, probing: bool = False) -> dict[str, Any]:
+        """POST a chat request; a server that refuses ``logprobs`` is asked again without them
+        (and not asked for them again): they are a debugging aid, never worth a failed reply."""
+        try:
+            return self._post("/chat/completions", body, probing=probing)
+        except LLMServerError as e:
+            if "logprobs" not in body or e.status not in _REJECT_STATUS:
+                raise
+            plain = {k: v for k, v in body.items() if k not in ("logprobs", "top_logprobs")}
+            reply = self._post("/chat/completions", plain, probing=probing)
+            self._logprobs_refused = True
+            return reply
 
     def _generate(
         self,
@@ -243,7 +264,7 @@ class OpenAICompatClient(BaseClient):
         body = self._body(messages, settings)
         t0 = time.perf_counter()
         if constraint is None:
-            return self._completion(self._post("/chat/completions", body), None, time.perf_counter() - t0)
+            return self._completion(self._chat(body), None, time.perf_counter() - t0)
         key = (self.base_url, self.model, constraint.name)
         known = detected_mode(*key) if self.guided == "auto" else self.guided
         modes = [known] if known else list(AUTO_ORDER)
@@ -258,9 +279,7 @@ class OpenAICompatClient(BaseClient):
                 continue  # this constraint has no such form: try the next
             last = i + 1 == len(modes)
             try:
-                reply = self._post(
-                    "/chat/completions", {**body, **extra}, probing=known is None and bool(extra)
-                )
+                reply = self._chat({**body, **extra}, probing=known is None and bool(extra))
             except LLMServerError as e:
                 # A server without (this form of) guided decoding rejects the field: try the next.
                 if known is None and extra and e.status in _REJECT_STATUS and not last:
@@ -306,6 +325,7 @@ class OpenAICompatClient(BaseClient):
             finish_reason=choice.get("finish_reason"),
             cached_prefix_tokens=int(cached),
             guided=guided,
+            logprobs=from_openai(choice.get("logprobs"), str(content)),
         )
 
 

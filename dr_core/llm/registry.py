@@ -174,7 +174,7 @@ def _worker(s: LLMSpec) -> LLMClient:
 
         if importlib.util.find_spec("transformers") is not None:
             fallback = dataclasses.replace(inner, runtime="transformers")
-    return WorkerLLM(inner, fallback=fallback)  # type: ignore[return-value]
+    return WorkerLLM(inner, build=make_llm, fallback=fallback)  # type: ignore[return-value]
 
 
 _FACTORIES: dict[str, Callable[[LLMSpec], LLMClient]] = {

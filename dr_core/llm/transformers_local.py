@@ -12,7 +12,6 @@ model. ``Completion.cached_prefix_tokens`` says how many prompt tokens were serv
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from collections.abc import Sequence
@@ -22,6 +21,7 @@ from typing import Any
 from dr_core.llm.base import BaseClient, ChatMessage, Completion, GenerationSettings
 from dr_core.llm.constraints import OutputConstraint, grammar_processor
 from dr_core.llm.exceptions import BackendUnavailableError, LLMConfigError, LLMError
+from dr_core.llm.logprobs import LogprobRecorder, requested
 
 _MODELS: dict[tuple[str, str | None, str, str], tuple[Any, Any]] = {}
 _LOAD_LOCK = threading.Lock()
@@ -221,6 +221,12 @@ class TransformersClient(BaseClient):
                         constraint, tok, eos, prompt_len=len(new_ids), max_new_tokens=settings.max_new_tokens
                     )
                 )
+            recorder = None
+            if requested(settings):  # custom processors run before temperature / top-p: raw scores
+                recorder = LogprobRecorder(
+                    requested(settings), len(new_ids), procs[0] if procs else None, torch_scores=True
+                )
+                procs = transformers.LogitsProcessorList([recorder])
             try:
                 with torch.random.fork_rng(devices=[]):
                     if settings.seed is not None:
@@ -248,6 +254,14 @@ class TransformersClient(BaseClient):
         ended = bool(gen) and gen[-1] in eos
         text = tok.decode(gen, skip_special_tokens=True)
         text, stopped = cut_at_stop(text, settings.stop)
+        logprobs = None
+        if recorder is not None:
+            recorder.finish(gen[-1] if gen else None)
+            logprobs = recorder.result(
+                lambda t: tok.decode([t], skip_special_tokens=True),
+                lambda ids: tok.decode(list(ids), skip_special_tokens=True),
+                text,
+            )
         return Completion(
             text=text,
             model=self.model,
@@ -258,6 +272,7 @@ class TransformersClient(BaseClient):
             finish_reason="stop" if ended or stopped else "length",
             cached_prefix_tokens=reused,
             guided="logits" if constraint is not None else None,
+            logprobs=logprobs,
         )
 
     def _take_prefix(self, new_ids: list[int], transformers: Any) -> tuple[Any, int]:
@@ -276,7 +291,3 @@ class TransformersClient(BaseClient):
         if extra > 0:
             self._cache.crop(-extra)  # negative = drop that many tokens (same in transformers 4 and 5)
         return self._cache, common
-
-
-def env_flag(name: str) -> bool:
-    return os.environ.get(name, "").strip().lower() in ("1", "true", "yes", "on")

@@ -23,7 +23,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
 from typing import TYPE_CHECKING, Any
 
@@ -38,9 +38,7 @@ if TYPE_CHECKING:
 def _serve(conn: Connection) -> None:
     """The child's loop: build the client once, answer requests until the socket closes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the parent, which ends us
-    from dr_core.llm.registry import make_llm
-
-    spec = conn.recv()
+    spec, build = conn.recv()
     client = None
     while True:
         try:
@@ -49,7 +47,7 @@ def _serve(conn: Connection) -> None:
             return
         try:
             if client is None:
-                client = make_llm({**spec, "isolation": "none"})
+                client = build({**spec, "isolation": "none"})
             if op == "complete":
                 result: Any = client.complete(*args)
             elif op == "count_tokens":
@@ -92,7 +90,7 @@ def describe_exit(code: int | None) -> str:
 class _Worker:
     """One child interpreter and our end of the socket pair it answers on."""
 
-    def __init__(self, spec: dict[str, Any]):
+    def __init__(self, spec: dict[str, Any], build: Callable[[dict[str, Any]], Any]):
         ours, theirs = socket.socketpair()
         fd = theirs.fileno()
         self.proc = subprocess.Popen(
@@ -103,7 +101,7 @@ class _Worker:
         )
         theirs.close()
         self.conn = Connection(ours.detach())
-        self.conn.send(spec)
+        self.conn.send((spec, build))  # build goes by reference: the child imports it
 
     @property
     def exitcode(self) -> int | None:
@@ -130,6 +128,8 @@ class WorkerLLM:
 
     Args:
         spec: the real client's :class:`~dr_core.llm.registry.LLMSpec`.
+        build: makes the in-process client from a spec's fields (``make_llm``); a module-level
+            function, sent to the child by reference, so this module needs no registry.
         fallback: the spec that takes over after ``max_crashes`` crashes in a row (None: keep
             restarting the same backend).
         request_timeout_s: a request that takes longer ends its worker (a hung native call).
@@ -140,13 +140,13 @@ class WorkerLLM:
         self,
         spec: LLMSpec,
         *,
+        build: Callable[[dict[str, Any]], Any],
         fallback: LLMSpec | None = None,
         request_timeout_s: float = 900.0,
         max_crashes: int = 2,
     ):
-        from dr_core.llm.registry import make_llm
-
         self.spec = spec
+        self._build = build
         self.fallback = fallback
         self.request_timeout_s = request_timeout_s
         self.max_crashes = max_crashes
@@ -154,7 +154,7 @@ class WorkerLLM:
         self.events: list[str] = []  # crashes and fall-backs, for the dashboard's log
         # Built here only for its name and model and to fail now on a bad setting; it loads
         # nothing (every client loads on its first request).
-        probe = make_llm({**spec.to_dict(), "isolation": "none", "record_path": None})
+        probe = build({**spec.to_dict(), "isolation": "none", "record_path": None})
         self.name, self.model = probe.name, probe.model
         self._lock = threading.Lock()
         self._worker: _Worker | None = None
@@ -206,7 +206,7 @@ class WorkerLLM:
         with self._lock:
             self._cancelled = False
             if self._worker is None or not self._worker.alive():
-                self._worker = _Worker(self.spec.to_dict())
+                self._worker = _Worker(self.spec.to_dict(), self._build)
             w = self._worker
             t0 = time.monotonic()
             try:
@@ -243,9 +243,7 @@ class WorkerLLM:
         msg = f"the LLM worker of {what} died with {how} while answering; the dashboard is unaffected."
         if self.fallback is not None and not self.using_fallback and self.crashes >= self.max_crashes:
             self.spec = self.fallback
-            from dr_core.llm.registry import make_llm
-
-            probe = make_llm({**self.fallback.to_dict(), "isolation": "none", "record_path": None})
+            probe = self._build({**self.fallback.to_dict(), "isolation": "none", "record_path": None})
             self.name, self.model = probe.name, probe.model
             self.crashes = 0
             msg += (

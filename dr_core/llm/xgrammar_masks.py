@@ -10,7 +10,7 @@ One difference: xgrammar does not know the token budget, so near ``max_new_token
 steer the model to close the list as the hand-written masks do; a reply can then be cut off
 (the validate-and-retry loop reports and retries it).
 
-The vocabulary comes from :class:`~dr_core.llm.constraints.TokenIndex` (the same token texts the
+The vocabulary comes from :class:`~dr_core.llm.token_vocab.TokenVocab` (the same token texts the
 hand-written masks use; special tokens and partial UTF-8 pieces are left empty, which xgrammar
 treats as never allowed), so it works for Hugging Face tokenizers and GGUF vocabularies alike.
 """
@@ -79,7 +79,7 @@ class _XGrammarMasks:
         max_new_tokens: int | None = None,
         vocab_size: int | None = None,
     ):
-        from dr_core.llm.constraints import token_index
+        from dr_core.llm.token_vocab import token_vocab
 
         self.xgr = require_xgrammar()
         self.eos = tuple(int(e) for e in eos_token_ids)
@@ -88,7 +88,7 @@ class _XGrammarMasks:
         gbnf = getattr(constraint, "gbnf", None)
         if gbnf is None:
             raise LLMConfigError(f"xgrammar needs a constraint with a GBNF grammar; {constraint!r} has none")
-        self.index = token_index(tokenizer)
+        self.index = token_vocab(tokenizer)
         # Every id the tokenizer knows (special ones included), or the model's logits width.
         n = max(len(tokenizer.get_vocab()), max(self.index.texts, default=0) + 1, max(self.eos) + 1)
         self.vocab_size = int(vocab_size) if vocab_size else n

@@ -140,12 +140,3 @@ class EfficientNetLite0Encoder:
                 x = self.preprocess(images[i : i + self.batch_size]).to(self.device)
                 out.append(net.features(x).float().cpu().numpy())
         return l2_normalize(np.concatenate(out))
-
-    def classify(self, images: Sequence[ImageLike], top_k: int = 5) -> list[list[tuple[int, float]]]:
-        """ImageNet (class index, probability) top-k per image: a sanity check of the weights."""
-        torch = _torch()
-        net = load_lite0(self.weights, self.device)
-        with torch.inference_mode():
-            p = net(self.preprocess(list(images)).to(self.device)).softmax(-1)
-            v, i = p.topk(top_k, dim=-1)
-        return [list(zip(ii.tolist(), vv.tolist(), strict=True)) for ii, vv in zip(i, v, strict=True)]

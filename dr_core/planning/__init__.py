@@ -1,9 +1,18 @@
 """The planning agent: instruction + scene state -> predicted skill sequence S_hat."""
 
-from dr_core.planning.agent import Plan, PlanningAgent, PlanningError, SceneState, system_prompt, user_prompt
+from dr_core.planning.agent import (
+    GraspRule,
+    Plan,
+    PlanningAgent,
+    PlanningError,
+    SceneState,
+    system_prompt,
+    user_prompt,
+)
 from dr_core.planning.examples import PlanExample, PlanExampleIndex
 
 __all__ = [
+    "GraspRule",
     "Plan",
     "PlanExample",
     "PlanExampleIndex",

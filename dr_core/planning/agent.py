@@ -31,6 +31,7 @@ from dr_core.llm import (
 )
 from dr_core.planning.clauses import split_clauses
 from dr_core.planning.examples import PlanExample, PlanExampleIndex
+from dr_core.planning.grounding import ground_plan
 from dr_core.skills import SkillLabel, Vocabulary, default_vocabulary, format_plan
 
 
@@ -127,6 +128,20 @@ class SceneState:
         return "\n".join(lines)
 
 
+@dataclass(frozen=True)
+class GraspRule:
+    """What the env's task registry says can be grasped in its scene of a task.
+
+    It binds only a query whose objects are exactly ``objects``: the same task name on another
+    env (an RLBench scene, other object names) is not the registry's scene."""
+
+    objects: tuple[str, ...]
+    graspable: tuple[str, ...]
+
+    def graspable_in(self, scene_objects: Collection[str]) -> tuple[str, ...] | None:
+        return self.graspable if set(scene_objects) == set(self.objects) else None
+
+
 @dataclass(frozen=True, kw_only=True)
 class Plan:
     """The predicted skill sequence and how it was obtained (for the decision trace)."""
@@ -140,6 +155,7 @@ class Plan:
     examples: tuple[dict[str, Any], ...] = ()  # the library demos shown as examples
     clauses: tuple[str, ...] = ()  # the instruction's clauses, each planned on its own
     replies: tuple[str, ...] = ()  # the model's reply per clause
+    grounding: tuple[str, ...] = ()  # objects re-bound to the instruction's (see grounding.py)
 
     @property
     def text(self) -> str:
@@ -166,6 +182,7 @@ class Plan:
             "examples": [dict(e) for e in self.examples],
             "clauses": list(self.clauses),
             "replies": list(self.replies),
+            "grounding": list(self.grounding),
         }
 
     def summary(self) -> dict[str, Any]:
@@ -177,6 +194,7 @@ class Plan:
             "latency_s": round(self.latency_s, 3),
             "errors": list(self.errors),
             "warnings": list(self.warnings),
+            "grounding": list(self.grounding),
         }
 
 
@@ -239,6 +257,11 @@ class PlanningAgent:
             nearest to each query (by instruction and scene) are shown as earlier chat turns
             with their labels. None: the fixed example of the system prompt.
         split_clauses: plan a compound instruction clause by clause (with examples only).
+        grasp_rule: the env's task registry's scene and its graspable objects: on a query
+            whose objects are that scene's, a Grasp may name only those (maybe none: a door is
+            closed, not grasped). None, or another env's scene: any scene object.
+        ground: re-bind the plan's objects to those the instruction names
+            (:mod:`dr_core.planning.grounding`); False keeps the model's objects as decoded.
     """
 
     def __init__(
@@ -255,6 +278,8 @@ class PlanningAgent:
         examples: PlanExampleIndex | None = None,
         num_examples: int = 4,
         split_clauses: bool = True,
+        ground: bool = True,
+        grasp_rule: GraspRule | None = None,
     ):
         self.llm = llm
         self.codec = codec or ActionCodec()
@@ -268,6 +293,8 @@ class PlanningAgent:
         self.examples = examples if examples is not None and len(examples) else None
         self.num_examples = int(num_examples)
         self.split_clauses = bool(split_clauses)
+        self.ground = bool(ground)
+        self.grasp_rule = grasp_rule
         self._constraint: SkillPlanConstraint | None = None
         self.source = "planner"
         self.last_plan: Plan | None = None  # the latest plan, for the decision trace
@@ -276,9 +303,14 @@ class PlanningAgent:
         """The plan grammar over this scene's objects (kept while the object set is the same:
         a rollout re-plans over one scene, and building the automaton is not free)."""
         key = tuple(sorted(scene.objects))
-        if self._constraint is None or self._constraint.objects != key:
+        graspable = self.grasp_rule.graspable_in(key) if self.grasp_rule is not None else None
+        if (
+            self._constraint is None
+            or self._constraint.objects != key
+            or self._constraint.graspable != graspable
+        ):
             self._constraint = SkillPlanConstraint(
-                objects=key, vocabulary=self.vocabulary, max_steps=self.max_steps
+                objects=key, vocabulary=self.vocabulary, max_steps=self.max_steps, graspable=graspable
             )
         return self._constraint
 
@@ -341,6 +373,7 @@ class PlanningAgent:
             warnings=tuple(self.check(labels, scene)),
             latency_s=time.perf_counter() - t0,
             errors=tuple(e for p in parts for e in p.errors),
+            grounding=tuple(g for p in parts for g in p.grounding),
             examples=tuple(e for p in parts for e in p.examples),
             clauses=tuple(clauses),
             replies=tuple(p.completion.text for p in parts),
@@ -369,6 +402,18 @@ class PlanningAgent:
                     ChatMessage(role="user", content=constraint.feedback(str(e))),
                 ]
                 continue
+            grounding: tuple[str, ...] = ()
+            if self.ground:
+                v = self.vocabulary
+                g = ground_plan(
+                    labels,
+                    instruction,
+                    scene.objects,
+                    scene.movable_objects or self.movable_objects,
+                    grasp_verb=v.grasp_verb,
+                    release_verb=v.release_verb,
+                )
+                labels, grounding = g.labels, g.changes
             return Plan(
                 labels=tuple(labels),
                 messages=tuple(messages),
@@ -379,17 +424,12 @@ class PlanningAgent:
                 examples=tuple(e.to_dict() for e in examples),
                 clauses=(instruction,),
                 replies=(c.text,),
+                grounding=grounding,
             )
         detail = "; ".join(f"attempt {i + 1}: {err}" for i, (_, err) in enumerate(attempts))
         raise PlanningError(
             f"no valid plan for {instruction!r} in {self.max_attempts} attempts: {detail}", attempts=attempts
         )
-
-    def plan_keyframe(
-        self, instruction: str, keyframe: Keyframe, movable_objects: Collection[str] = ()
-    ) -> Plan:
-        """:meth:`plan` on the scene state of a keyframe (the query's o^q)."""
-        return self.plan(instruction, SceneState.from_keyframe(keyframe, movable_objects))
 
     def check(self, labels: Sequence[SkillLabel], scene: SceneState) -> list[str]:
         """Physical-sense warnings (a plan is a retrieval hint, so these never reject it)."""

@@ -12,11 +12,13 @@ from dr_core.predictors.base import (
     SkillLibrary,
     plan_source_label,
 )
-from dr_core.predictors.icl import ABLATIONS, ICLConfig, ICLPredictor, ablation_config
+from dr_core.predictors.icl import ICLConfig, ICLPredictor, ablation_config
 from dr_core.predictors.recompose import Recomposer
+from dr_core.predictors.selection import ABLATIONS, Ablation
 
 __all__ = [
     "ABLATIONS",
+    "Ablation",
     "Decision",
     "DecisionTrace",
     "FixedPlanner",

@@ -1,15 +1,7 @@
 """The paper's predictor (Algorithm 1): plan -> dual-library retrieval -> skill-augmented prompt
--> LLM -> actions, with the ablation switches of the paper's component table.
-
-==========  ==========================================  =====================
-ablation    demo selection                              prompt
-==========  ==========================================  =====================
-``bs``      random demos, drawn anew for every query     X-ICM, no skills
-            (seed 42 + eval seed, as X-ICM's baseline)
-``ddl``     dynamic library only (k_sim + k_cov demos)   X-ICM, no skills
-``cdl``     dynamic + coverage-aware libraries           X-ICM, no skills
-``sa-icl``  dynamic + coverage-aware libraries           skill-augmented (full method)
-==========  ==========================================  =====================
+-> LLM -> actions, with the ablation switches of the paper's component table (bs, ddl, cdl,
+sa-icl: :data:`dr_core.predictors.selection.ABLATIONS`, the table's one copy). The random
+baseline draws anew for every query, seeded 42 + the evaluation seed as X-ICM's baseline.
 """
 
 from __future__ import annotations
@@ -32,7 +24,7 @@ from dr_core.predictors.base import (
     SkillLibrary,
     planner_details,
 )
-from dr_core.predictors.selection import SELECTIONS
+from dr_core.predictors.selection import ABLATIONS, SELECTIONS
 from dr_core.prompting import (
     PROMPT_STYLES,
     Prompt,
@@ -74,13 +66,13 @@ class ICLConfig:
             raise PredictorError(
                 f"unknown prompt style {self.prompt_style!r}; valid: {', '.join(PROMPT_STYLES)}"
             )
+        if self.max_actions < 1:
+            raise PredictorError(f"max_actions must be >= 1, got {self.max_actions}")
 
     @property
     def style(self) -> str:
         """The prompt style used: the configured one, or the ablation's."""
         return self.prompt_style or ("skill_augmented" if self.skills else "xicm")
-        if self.max_actions < 1:
-            raise PredictorError(f"max_actions must be >= 1, got {self.max_actions}")
 
     @property
     def num_demos(self) -> int:
@@ -95,17 +87,10 @@ def query_draw_seed(random_seed: int, query: int) -> int:
     return int(np.random.default_rng([int(random_seed), int(query)]).integers(2**31 - 1))
 
 
-ABLATIONS: dict[str, ICLConfig] = {
-    "bs": ICLConfig(selection="random", skills=False),
-    "ddl": ICLConfig(selection="dynamic", skills=False),
-    "cdl": ICLConfig(selection="dual", skills=False),
-    "sa-icl": ICLConfig(selection="dual", skills=True),
-}
-
-
 def ablation_config(name: str, base: ICLConfig | None = None) -> ICLConfig:
-    """The config of a named ablation, keeping ``base``'s other settings."""
-    key = name.lower()
+    """The config of a named ablation (the table in :mod:`dr_core.predictors.selection`),
+    keeping ``base``'s other settings."""
+    key = str(name).strip().lower()
     if key not in ABLATIONS:
         raise PredictorError(f"unknown ablation {name!r}; valid: {', '.join(ABLATIONS)}")
     a = ABLATIONS[key]

@@ -219,9 +219,3 @@ class Recomposer:
             )
             return prev_pos + (demo_pos - demo_prev)
         return np.asarray(obs.objects[anchor].position, dtype=float) + (demo_pos - demo_anchor_pos)
-
-
-def make_recomposer(library: SkillLibrary, planner: Planner | None, **kw: Any) -> Recomposer:
-    if planner is None:
-        raise PredictorError("the recomposer needs a planner: it recomposes the planned skills")
-    return Recomposer(library, planner, **kw)

@@ -11,6 +11,7 @@ their visual, plan and fused scores for comparison.
 from __future__ import annotations
 
 from collections.abc import Collection, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -19,6 +20,30 @@ from dr_core.exceptions import RetrievalError
 from dr_core.retrieval import DualLibraryRetriever, RetrievalResult
 
 SELECTIONS: tuple[str, ...] = ("random", "dynamic", "dual")
+
+
+@dataclass(frozen=True)
+class Ablation:
+    """One row of the paper's component table: how demos are chosen and whether the prompt
+    carries skill labels (the recomposer always recomposes labels: it takes the selection only)."""
+
+    name: str
+    paper_name: str
+    selection: str
+    skills: bool
+    description: str
+
+
+# The paper's component ablation table (sec. 4.3), in its order; the only copy.
+ABLATIONS: dict[str, Ablation] = {
+    a.name: a
+    for a in (
+        Ablation("bs", "BS", "random", False, "baseline: random seen-task demos, X-ICM prompt"),
+        Ablation("ddl", "DDL", "dynamic", False, "+ dynamic demonstrations library"),
+        Ablation("cdl", "CDL", "dual", False, "+ coverage-aware demonstrations library"),
+        Ablation("sa-icl", "SA-ICL", "dual", True, "+ skill-augmented prompt (the full method)"),
+    )
+}
 
 
 def select_demos(

@@ -8,20 +8,22 @@ Issue kinds (errors make ``ok`` False; warnings do not):
 - errors: ``no_list``, ``wrong_arity``, ``not_integer``, ``out_of_range``, ``unclosed_list``,
   ``too_many``
 - warnings: ``prose`` (text besides the lists), ``skill_label`` (the model echoed a label such
-  as ``Grasp[cup]``; the system prompt asks for actions only)
+  as ``Grasp[cup]``; the system prompt asks for actions only), ``plan_mismatch`` (the number
+  of actions differs from the number of plan skills, when the plan is known: one action per
+  skill is what the prompt asks for)
 """
 
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from dr_core.actions import ActionCodec
 from dr_core.data.records import DiscreteAction
 
 ERROR_KINDS = ("no_list", "wrong_arity", "not_integer", "out_of_range", "unclosed_list", "too_many")
-WARNING_KINDS = ("prose", "skill_label")
+WARNING_KINDS = ("prose", "skill_label", "plan_mismatch")
 
 _INNER = re.compile(r"\[([^\[\]]*)\]")
 _INT = re.compile(r"^[+-]?\d+$")
@@ -65,6 +67,25 @@ class ParseResult:
     @property
     def warnings(self) -> tuple[ParseIssue, ...]:
         return tuple(i for i in self.issues if not i.is_error)
+
+    def against_plan(self, plan_skills: int | None) -> ParseResult:
+        """This result with a ``plan_mismatch`` warning when its action count differs from the
+        plan's number of skills (the prompt asks for one action per skill); ``None``: no plan."""
+        issues = [i for i in self.issues if i.kind != "plan_mismatch"]
+        n = len(self.actions)
+        if plan_skills is not None and n and n != plan_skills:
+            more = "more" if n > plan_skills else "fewer"
+            issues.append(
+                ParseIssue(
+                    kind="plan_mismatch",
+                    message=f"{n} action(s) against a {plan_skills}-skill plan: {more} actions than "
+                    f"plan skills (expected {plan_skills}, one per skill)",
+                    span=(0, len(self.reply)),
+                    text="",
+                )
+            )
+        issues.sort(key=lambda i: i.span[0])
+        return replace(self, issues=tuple(issues))
 
     def summary(self) -> str:
         head = f"{len(self.actions)} action(s), {len(self.errors)} error(s), {len(self.warnings)} warning(s)"
@@ -127,9 +148,13 @@ def _prose_issues(reply: str, covered: list[tuple[int, int]]) -> list[ParseIssue
 
 
 def parse_actions(
-    reply: str, codec: ActionCodec | None = None, max_actions: int | None = None
+    reply: str,
+    codec: ActionCodec | None = None,
+    max_actions: int | None = None,
+    plan_skills: int | None = None,
 ) -> ParseResult:
-    """Every valid 7-int action in ``reply``, in order, and a report of everything else."""
+    """Every valid 7-int action in ``reply``, in order, and a report of everything else;
+    ``plan_skills`` (the plan's length, when known) adds a warning for a different count."""
     codec = codec or ActionCodec()
     upper = codec.upper
     reply = reply if isinstance(reply, str) else str(reply)
@@ -237,4 +262,4 @@ def parse_actions(
         )
     issues.extend(_prose_issues(reply, covered))
     issues.sort(key=lambda i: i.span[0])
-    return ParseResult(reply=reply, actions=tuple(actions), issues=tuple(issues))
+    return ParseResult(reply=reply, actions=tuple(actions), issues=tuple(issues)).against_plan(plan_skills)

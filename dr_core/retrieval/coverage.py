@@ -14,9 +14,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Collection, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
 
 from dr_core.exceptions import RetrievalError
-from dr_core.retrieval.tokens import SkillSeq, coverage_tokens
+from dr_core.retrieval.tokens import SkillSeq, TokenIndex, sorted_tokens
 
 
 def idf_weights(token_sets: Sequence[Iterable[str]], beta: float = 0.5) -> dict[str, float]:
@@ -33,6 +36,58 @@ def idf_weight(df: int, n: int, beta: float = 0.5) -> float:
     return (math.log((n + 1) / (df + 1)) + 1.0) ** beta
 
 
+@dataclass(frozen=True)
+class CoveragePick:
+    """One pick of the greedy: the demo's library position, its Score(d) and the gap tokens it
+    filled."""
+
+    index: int
+    score: float
+    new_tokens: tuple[str, ...]
+
+
+def greedy_coverage(
+    index: TokenIndex,
+    weights: Mapping[str, float],
+    gap: Collection[str],
+    covered: Collection[str],
+    available: np.ndarray,
+    *,
+    k_cov: int,
+    gamma: float,
+    gap_only: bool = True,
+) -> tuple[list[CoveragePick], set[str]]:
+    """The coverage-aware library D_cov, vectorised over a whole library; returns the picks in
+    order and the gap left after them.
+
+    ``available`` (N,) bool marks the demos that may be picked (not excluded, not already in
+    D_dyn). After each pick the covered set grows by T(d*) and the gap shrinks; the loop stops
+    after ``k_cov`` picks, when the gap is empty, or when no demo adds anything. Ties go to the
+    earlier demo in library order. Tokens without an IDF weight (absent from the library) add
+    nothing.
+    """
+    g, c = set(gap), set(covered)
+    mask = np.array(available, dtype=bool, copy=True)
+    lengths = 1.0 + gamma * index.lengths
+    picks: list[CoveragePick] = []
+    while len(picks) < k_cov and g:
+        useful = g if gap_only else set(weights) - c
+        gain = np.zeros(len(index))
+        for t in useful:
+            if t in weights:
+                gain += weights[t] * index.column(t)
+        score = np.where(mask, gain / lengths, 0.0)
+        best = int(np.argmax(score))  # first maximum: ties go to library order
+        if score[best] <= 0.0:
+            break  # no demo adds anything
+        toks = index.tokens_of(best)
+        picks.append(CoveragePick(index=best, score=float(score[best]), new_tokens=sorted_tokens(toks & g)))
+        mask[best] = False
+        c |= toks
+        g -= toks
+    return picks, g
+
+
 def select_coverage(
     gap: Collection[str],
     covered: Collection[str],
@@ -43,46 +98,21 @@ def select_coverage(
     gap_only: bool = True,
     exclude: Collection[int] = (),
 ) -> list[int]:
-    """Greedy coverage picks: indices into ``candidates`` (skill sequences), in pick order.
-
-    After each pick the covered set grows by T(d*) and the gap shrinks; the loop stops after
-    ``k_cov`` picks, when the gap is empty, or when no candidate adds anything. Demos already
-    picked or in ``exclude`` are never picked; ties go to the earlier candidate.
-
-    This is the reference implementation; :class:`~dr_core.retrieval.DualLibraryRetriever`
-    runs the same greedy vectorised over a whole library.
-    """
+    """:func:`greedy_coverage` over a list of skill sequences: indices into ``candidates``, in
+    pick order; demos in ``exclude`` are never picked. Every token that could score needs a
+    weight from :func:`idf_weights` over the same library."""
     if k_cov < 0 or gamma < 0:
         raise RetrievalError(f"k_cov and gamma must be >= 0, got k_cov={k_cov}, gamma={gamma}")
-    g = set(gap)
-    c = set(covered)
-    token_sets = [coverage_tokens(s) for s in candidates]
-    lengths = [sum(1 for x in s if x is not None) for s in candidates]
-
-    def w(t: str) -> float:
-        try:
-            return weights[t]
-        except KeyError:
-            raise RetrievalError(
-                f"no IDF weight for token {t!r}; compute weights with idf_weights() over the "
-                "same library the candidates come from"
-            ) from None
-
-    picked: list[int] = []
-    blocked = set(exclude)
-    while len(picked) < k_cov and g:
-        best, best_score = -1, 0.0
-        for i, toks in enumerate(token_sets):
-            if i in blocked:
-                continue
-            useful = (toks & g) if gap_only else (toks - c)
-            score = sum(w(t) for t in useful) / (1.0 + gamma * lengths[i])
-            if score > best_score:  # strict: the earlier candidate wins a tie
-                best, best_score = i, score
-        if best < 0:
-            break  # no candidate adds anything
-        picked.append(best)
-        blocked.add(best)
-        c |= token_sets[best]
-        g -= token_sets[best]
-    return picked
+    index = TokenIndex(candidates)
+    g, c = set(gap), set(covered)
+    scoring = set(index.tokens) & g if gap_only else set(index.tokens) - c
+    missing = sorted(scoring - set(weights))
+    if missing:
+        raise RetrievalError(
+            f"no IDF weight for token {missing[0]!r}; compute weights with idf_weights() over the "
+            "same library the candidates come from"
+        )
+    available = np.ones(len(index), dtype=bool)
+    available[[i for i in exclude if 0 <= i < len(index)]] = False
+    picks, _ = greedy_coverage(index, weights, g, c, available, k_cov=k_cov, gamma=gamma, gap_only=gap_only)
+    return [p.index for p in picks]

@@ -15,9 +15,9 @@ import numpy as np
 
 from dr_core.config import RetrievalConfig
 from dr_core.exceptions import RetrievalError
-from dr_core.retrieval.coverage import idf_weight
+from dr_core.retrieval.coverage import greedy_coverage, idf_weight
 from dr_core.retrieval.dynamic import l2_normalize, minmax_normalize, top_k
-from dr_core.retrieval.tokens import SkillSeq, TokenIndex, coverage_tokens
+from dr_core.retrieval.tokens import SkillSeq, TokenIndex, coverage_tokens, sorted_tokens
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -99,11 +99,6 @@ class RetrievalResult:
             },
             "demos": [d.to_dict() for d in self.demos],
         }
-
-
-def _sorted_tokens(tokens: Collection[str]) -> tuple[str, ...]:
-    # Verb tokens first, then bigrams, each alphabetical: stable output for diffs and tests.
-    return tuple(sorted(tokens, key=lambda t: (not t.startswith("V:"), t)))
 
 
 class DualLibraryRetriever:
@@ -239,26 +234,12 @@ class DualLibraryRetriever:
         for i in dyn_idx:
             covered |= self.index.tokens_of(i)
         gap = plan_tokens - covered
-        gap_before = _sorted_tokens(gap)
+        gap_before = sorted_tokens(gap)
 
-        # D_cov: the greedy of coverage.select_coverage, vectorised over the remaining pool.
-        lengths = 1.0 + cfg.gamma * self.index.lengths
-        cov_picks: list[tuple[int, float, tuple[str, ...]]] = []
-        while len(cov_picks) < k_cov and gap:
-            useful = gap if cfg.gap_only else set(self.weights) - covered
-            gain = np.zeros(n)
-            for t in useful:
-                if t in self.weights:
-                    gain += self.weights[t] * self.index.column(t)
-            score = np.where(mask, gain / lengths, 0.0)
-            best = int(np.argmax(score))  # first maximum: ties go to library order
-            if score[best] <= 0.0:
-                break
-            toks = self.index.tokens_of(best)
-            cov_picks.append((best, float(score[best]), _sorted_tokens(toks & gap)))
-            mask[best] = False
-            covered |= toks
-            gap -= toks
+        # D_cov: the coverage-aware library's greedy over what D_dyn and the exclusions left.
+        cov_picks, gap = greedy_coverage(
+            self.index, self.weights, gap, covered, mask, k_cov=k_cov, gamma=cfg.gamma, gap_only=cfg.gap_only
+        )
 
         def _entry(i: int, library: str, rank: int, **extra: Any) -> RetrievedDemo:
             return RetrievedDemo(
@@ -275,16 +256,16 @@ class DualLibraryRetriever:
 
         dynamic = tuple(_entry(i, "dynamic", r + 1, pinned=i in pinned) for r, i in enumerate(dyn_idx))
         coverage = tuple(
-            _entry(i, "coverage", len(dynamic) + r + 1, coverage_score=s, new_tokens=toks)
-            for r, (i, s, toks) in enumerate(cov_picks)
+            _entry(p.index, "coverage", len(dynamic) + r + 1, coverage_score=p.score, new_tokens=p.new_tokens)
+            for r, p in enumerate(cov_picks)
         )
         return RetrievalResult(
             plan=tuple(str(p) for p in plan),
-            plan_tokens=_sorted_tokens(plan_tokens),
+            plan_tokens=sorted_tokens(plan_tokens),
             dynamic=dynamic,
             coverage=coverage,
             gap_before=gap_before,
-            gap_after=_sorted_tokens(gap),
+            gap_after=sorted_tokens(gap),
             config=replace(cfg, k_sim=k_sim, k_cov=k_cov),
             scores=scores,
         )

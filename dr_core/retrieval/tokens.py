@@ -49,6 +49,11 @@ def coverage_tokens(skills: SkillSeq) -> set[str]:
     return {f"V:{x}" for x in v} | {f"B:{a}->{b}" for a, b in zip(v, v[1:], strict=False)}
 
 
+def sorted_tokens(tokens: Iterable[str]) -> tuple[str, ...]:
+    """Verb tokens first, then bigrams, each alphabetical: stable output for diffs and tests."""
+    return tuple(sorted(tokens, key=lambda t: (not t.startswith("V:"), t)))
+
+
 def _pack(rows: list[list[int]], width: int) -> np.ndarray:
     """Rows of column ids -> (N, ceil(width/64)) uint64 bit matrix."""
     words = max(1, (width + 63) // 64)

@@ -124,7 +124,8 @@ def run_episode(
     """Run one episode of ``env``'s task with ``predictor``.
 
     ``state`` resets to a stored initial state (the evaluation replays them); ``stop`` ends the
-    episode between steps; ``on_step(record, observation)`` and ``on_decision`` stream progress
+    episode between steps and discards a decision that returns after it was set (outcome
+    ``stopped``); ``on_step(record, observation)`` and ``on_decision`` stream progress
     (the dashboard's live view).
     """
     if requery_every is not None and requery_every < 1:
@@ -169,6 +170,10 @@ def run_episode(
             )
             decision = predictor.predict(query)
             decisions.append(decision)
+            if stop is not None and stop.is_set():
+                # Stop pressed while the predictor thought (its LLM request may have been
+                # cancelled): nothing it proposed runs.
+                return finish(False, "stopped", f"stopped by the user after {len(steps)} step(s)")
             if on_decision is not None:
                 on_decision(decision)
             if not decision.actions:

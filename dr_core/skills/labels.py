@@ -54,7 +54,8 @@ class VerbSpec:
 
 
 class Vocabulary:
-    """The verb vocabulary V, with lookups by exact and case-insensitive name."""
+    """The verb vocabulary V. Lookups are exact; the lower-case index only makes the error for
+    ``grasp`` suggest ``Grasp``."""
 
     def __init__(self, verbs: Iterable[VerbSpec]):
         self._verbs: dict[str, VerbSpec] = {}
@@ -129,16 +130,12 @@ class Vocabulary:
         except KeyError:
             raise SkillLabelError(self._unknown_message(name)) from None
 
-    def resolve(self, name: str) -> VerbSpec:
-        """Look a verb up, accepting any letter case ('grasp' -> Grasp)."""
-        canonical = self._by_lower.get(name.lower())
-        if canonical is None:
-            raise SkillLabelError(self._unknown_message(name))
-        return self._verbs[canonical]
-
     def _unknown_message(self, name: str) -> str:
-        close = difflib.get_close_matches(name, self.names, n=1, cutoff=0.6)
+        cased = self._by_lower.get(name.lower())
+        close = [cased] if cased else difflib.get_close_matches(name, self.names, n=1, cutoff=0.6)
         hint = f" Did you mean {close[0]!r}?" if close else ""
+        if cased:
+            hint += " Verbs are spelled exactly as in the vocabulary (letter case counts)."
         return f"unknown verb {name!r}.{hint} Valid verbs: {', '.join(self.names)}"
 
     def check(self, label: SkillLabel) -> None:
@@ -193,7 +190,9 @@ class SkillLabel:
     ) -> SkillLabel:
         """Parse ``Verb[obj]`` / ``Verb[obj1, obj2]``; the verb must be in the vocabulary.
 
-        Verb case is normalised to the vocabulary's spelling. Every failure raises
+        The verb must be spelled as in the vocabulary (``Grasp``, not ``grasp``): the
+        constrained grammar only produces that spelling, so another one is reported, not
+        silently corrected. Spaces are normalised. Every failure raises
         :class:`SkillLabelError` naming the problem and the valid form.
         """
         vocab = vocabulary or default_vocabulary()
@@ -210,7 +209,7 @@ class SkillLabel:
         verb_text = verb_text.strip()
         if not verb_text:
             raise SkillLabelError(f"missing verb in {s!r}; valid verbs: {', '.join(vocab.names)}")
-        spec = vocab.resolve(verb_text)
+        spec = vocab[verb_text]
         objects = tuple(o.strip() for o in inner.split(","))
         for obj in objects:
             _check_object(obj, s)

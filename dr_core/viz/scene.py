@@ -24,6 +24,75 @@ _PLANE, _SPHERE, _CAPSULE, _ELLIPSOID, _CYLINDER, _BOX, _MESH = 0, 2, 3, 4, 5, 6
 _DEMO_COLORS = [(66, 135, 245), (245, 166, 35), (126, 211, 33), (189, 16, 224), (80, 227, 194)]
 
 
+# The suite's work area (robot base at the origin, the table in +x): what a view shows first.
+WORKSPACE_LO, WORKSPACE_HI = (-0.1, -0.45, 0.0), (0.8, 0.45, 0.5)
+VIEW_DIRECTION = (1.0, -0.8, 0.75)  # from the table's front-right, above
+VIEW_FOV_DEG = 45.0
+
+
+def _project(points: np.ndarray, pos: np.ndarray, look: np.ndarray, t: float, aspect: float):
+    """Normalised image coordinates (u, v in -1..1 when in view) and the camera's right/up axes."""
+    fwd = (look - pos) / np.linalg.norm(look - pos)
+    right = np.cross(fwd, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    rel = points - pos
+    depth = rel @ fwd
+    return rel @ right / depth / (t * aspect), rel @ up / depth / t, right, up
+
+
+def camera_for_box(
+    lo: Sequence[float],
+    hi: Sequence[float],
+    fov_deg: float = VIEW_FOV_DEG,
+    aspect: float = 2.2,
+    fill: float = 0.95,
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(position, look_at) of a camera on ``VIEW_DIRECTION`` (vertical field of view
+    ``fov_deg``, the Rollout tab's wide ``aspect``) whose image the box ``lo``..``hi`` fills to
+    ``fill`` in its tighter direction, centred; found by a few fixed-point steps, since
+    perspective makes the near corners loom larger than a bounding sphere would say."""
+    lo_, hi_ = np.asarray(lo, float), np.asarray(hi, float)
+    corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    corners = np.where(corners > 0, hi_, lo_)
+    d = np.asarray(VIEW_DIRECTION, float)
+    d /= np.linalg.norm(d)
+    t = float(np.tan(np.radians(fov_deg) / 2))
+    look = (lo_ + hi_) / 2
+    dist = float(np.linalg.norm(hi_ - lo_)) / t
+    for _ in range(40):
+        u, v, right, up = _project(corners, look + d * dist, look, t, aspect)
+        # Re-centre on the box's image, then scale the distance to the wanted fill.
+        look = (
+            look
+            + right * (u.max() + u.min()) / 2 * t * aspect * dist
+            + up * (v.max() + v.min()) / 2 * t * dist
+        )
+        span = max(u.max() - u.min(), v.max() - v.min()) / 2 / fill
+        dist *= float(np.clip(span, 0.8, 1.25)) ** 0.7
+    pos = look + d * dist
+    return tuple(float(x) for x in pos), tuple(float(x) for x in look)
+
+
+def frame_camera(server: Any, lo: Sequence[float], hi: Sequence[float], clients: bool = False) -> None:
+    """Set the view's initial (and "reset view") camera to frame the box ``lo``..``hi``;
+    ``clients``: move the open browsers' cameras there too (a new run starts framed)."""
+    pos, look = camera_for_box(lo, hi)
+    cam = getattr(server, "initial_camera", None)
+    if cam is None:  # older viser
+        return
+    cam.fov = float(np.radians(VIEW_FOV_DEG))
+    cam.position = pos
+    cam.look_at = look
+    for client in server.get_clients().values() if clients else ():
+        try:
+            client.camera.fov = float(np.radians(VIEW_FOV_DEG))
+            client.camera.position = pos  # moves look_at along: set it after
+            client.camera.look_at = look
+        except AssertionError:  # the browser has not reported its camera yet: it starts framed
+            pass
+
+
 def _geom_mesh(model: Any, g: int) -> meshes.Mesh | None:
     t, size = int(model.geom_type[g]), model.geom_size[g]
     if t == _BOX:
@@ -77,17 +146,12 @@ class MujocoViserScene:
         self.model = model
         self._bodies: dict[int, Any] = {}
         self._overlays: list[Any] = []
-        self._path: Any = None
+        self._paths: dict[str, Any] = {}
         names = [
             mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) or f"body{b}" for b in range(model.nbody)
         ]
         self.body_names = [n.replace("/", "_") for n in names]
         scene = server.scene
-        try:  # start looking at the table from the front-right, not from metres away
-            server.initial_camera.position = (1.7, -1.1, 1.1)
-            server.initial_camera.look_at = (0.45, 0.0, 0.15)
-        except AttributeError:  # older viser
-            pass
         for g in range(model.ngeom):
             if int(model.geom_group[g]) > max_geom_group:
                 continue
@@ -119,10 +183,21 @@ class MujocoViserScene:
 
     def update(self, data: Any) -> None:
         """Move every drawn body to its pose in ``data`` (one atomic update)."""
+        self.update_poses(data.xpos, data.xquat)
+
+    def update_poses(self, xpos: np.ndarray, xquat: np.ndarray) -> None:
+        """Move every drawn body to ``xpos[b]``, ``xquat[b]`` (wxyz), e.g. a recorded frame."""
         with self.server.atomic():
             for b, handle in self._bodies.items():
-                handle.position = tuple(float(x) for x in data.xpos[b])
-                handle.wxyz = tuple(float(x) for x in data.xquat[b])
+                handle.position = tuple(float(x) for x in xpos[b])
+                handle.wxyz = tuple(float(x) for x in xquat[b])
+
+    def frame(self, data: Any, pad: float = 0.12) -> None:
+        """Aim the view's initial camera at the box around every body (the robot and the objects)."""
+        xpos = np.asarray(data.xpos)[1:]
+        lo, hi = xpos.min(axis=0) - pad, xpos.max(axis=0) + pad
+        lo[2] = max(0.0, lo[2] - pad)  # the table top is z = 0: no need to look below it
+        frame_camera(self.server, lo, hi, clients=True)
 
     # -- rollout overlays --------------------------------------------------------------------
     def show_waypoints(
@@ -150,12 +225,19 @@ class MujocoViserScene:
         name: str = "/executed/path",
         color: tuple[int, int, int] = (230, 60, 60),
     ) -> Any:
-        """A polyline through ``points`` (at least two), replacing any earlier one of that name."""
+        """A polyline through ``points``, replacing any earlier one of that name (fewer than
+        two points: none)."""
         pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+        old = self._paths.pop(name, None)
         if len(pts) < 2:
+            if old is not None:
+                old.remove()
             return None
         segments = np.stack([pts[:-1], pts[1:]], axis=1)
-        return self.server.scene.add_line_segments(name, points=segments, colors=color, thickness=0.004)
+        self._paths[name] = self.server.scene.add_line_segments(
+            name, points=segments, colors=color, thickness=0.004
+        )
+        return self._paths[name]
 
     def show_demo_paths(self, paths: dict[str, Sequence[Sequence[float]]]) -> None:
         """The retrieved demos' end-effector paths, one colour each."""

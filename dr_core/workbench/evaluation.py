@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +25,71 @@ def list_runs(root: str | Path) -> list[str]:
     if not root.is_dir():
         return []
     return sorted(str(p) for p in root.iterdir() if (p / "run.db").is_file())
+
+
+QUICK_RUN = "quick"  # the folder name of the tab's one-episode run
+
+
+def quick_run_args(root: str | Path, library: str | Path | None = None) -> list[str]:
+    """`dr eval` arguments of a run that takes seconds: the recomposer with dual-library
+    retrieval (cdl) on the oracle plan, one episode of the first unseen task, one seed."""
+    from dr_core.envs import task_names
+
+    args = ["eval", "--predictor", "recompose", "--planner", "expert", "--values", "cdl"]
+    args += ["--tasks", task_names("unseen")[0], "--episodes", "1", "--seeds", "1"]
+    args += ["--encoder", "none", "--no-figures", "--resume"]  # --resume: a rerun is a no-op
+    if library is not None and not _is_default_library(library):
+        args += ["--library", str(Path(library).resolve())]
+    return [*args, "--out", str((Path(root).expanduser() / QUICK_RUN).resolve())]
+
+
+def _is_default_library(library: str | Path) -> bool:
+    from dr_core.data.paths import default_library_path
+
+    try:
+        return Path(library).resolve() == default_library_path().resolve()
+    except DRError:  # $DR_LIBRARY names no library: spell the path out
+        return False
+
+
+def quick_run_hint(root: str | Path, library: str | Path | None = None) -> str:
+    """Markdown for the tab: where runs are looked for and the command that makes one."""
+    runs = list_runs(root)
+    head = (
+        f"{len(runs)} run(s) in `{Path(root).expanduser().resolve()}`."
+        if runs
+        else f"No evaluation runs in `{Path(root).expanduser().resolve()}` yet."
+    )
+    args = quick_run_args(root, library)
+    # Three shell lines: the method, the episodes, the folders.
+    a, b = args.index("--tasks"), args.index("--library" if "--library" in args else "--out")
+    cmd = " \\\n    ".join(shlex.join(part) for part in (["dr", *args[:a]], args[a:b], args[b:]))
+    return (
+        f"{head} Make one (a few seconds) with the button, or in a shell:\n\n```\n{cmd}\n```\n\n"
+        "For the paper's grid drop `--values`, `--planner` and `--encoder`, and use "
+        "`--tasks unseen --seeds 3 --episodes 25`."
+    )
+
+
+def make_quick_run(root: str | Path, library: str | Path | None = None, timeout_s: float = 600) -> str:
+    """Run :func:`quick_run_args` in a child process (the simulator's GL context stays out of
+    the server); returns the run directory."""
+    args = quick_run_args(root, library)
+    out = args[-1]
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "dr_core", *args],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+            env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
+        )
+    except subprocess.TimeoutExpired:
+        raise DRError(f"the quick evaluation run took over {timeout_s:.0f} s; see {out}") from None
+    if proc.returncode != 0:
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
+        raise DRError(f"dr eval failed (exit {proc.returncode}): {' / '.join(tail) or 'no output'}")
+    return out
 
 
 def run_view(run_dir: str) -> tuple[str, Any, list[list[Any]]]:

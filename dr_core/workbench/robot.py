@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -20,6 +21,7 @@ PREVIEW_COLUMNS = ["#", "target (m)", "clipped", "rpy (deg)", "gripper", "speed 
 
 
 MAX_ACTIONS_TEXT = 100_000  # characters; a plan is a few hundred
+EVENT_LOG_SIZE = 8  # the panel's recent events; every command stays in the command log
 _EXAMPLE = "e.g. [[50, 40, 30, 0, 36, 36, 1]]"
 
 
@@ -62,10 +64,17 @@ class RobotSession:
     thread: threading.Thread | None = None
     planned: list[Any] = field(default_factory=list)
     result: str = ""
+    # What happened, newest last, bounded: the status line shows only the current state.
+    events: deque[tuple[float, str]] = field(default_factory=lambda: deque(maxlen=EVENT_LOG_SIZE))
+    _seen_message: str = ""
 
     @property
     def busy(self) -> bool:
         return self.thread is not None and self.thread.is_alive()
+
+    def note(self, text: str) -> None:
+        if text and (not self.events or self.events[-1][1] != text):
+            self.events.append((time.time(), text))
 
 
 def connect(s: RobotSession, ip: str, dry_run: bool, auth_enabled: bool, api: Any = None) -> str:
@@ -83,30 +92,40 @@ def connect(s: RobotSession, ip: str, dry_run: bool, auth_enabled: bool, api: An
         s.robot.disconnect()
     s.robot = XArmRobot(XArmConfig(ip=ip.strip() or None), SafetyConfig(dry_run=bool(dry_run)), api=api)
     s.robot.connect()
+    s.planned, s.result, s._seen_message = [], "", ""
+    s.note(f"connected to {ip.strip() or 'no robot (offline)'}{' in dry run' if dry_run else ''}")
     return status_text(s)
 
 
 def status_text(s: RobotSession) -> str:
+    """The robot's current state, one line; what happened goes to :func:`event_log`."""
     if s.robot is None:
         return "not connected"
     st = s.robot.status()
+    if st.message != s._seen_message:  # the robot's own news (armed, stopped, connection lost)
+        s._seen_message = st.message
+        s.note(st.message)
     link = "offline (no robot)" if s.robot.offline else "connected" if st.connected else "NOT CONNECTED"
     parts = [
         f"**{st.name}**: {link}",
         "DRY RUN (nothing is sent)" if st.dry_run else "REAL MOTION",
         "armed" if st.armed else "not armed",
     ]
-    if st.moving:
-        parts.append("moving")
     if st.stop_requested:
         parts.append(f"stopped: {st.stop_reason}")
+    elif st.moving or s.busy:
+        parts.append("executing")
     if st.error_code or st.warn_code:
         parts.append(f"controller error {st.error_code}, warning {st.warn_code} (inspect, then clear)")
-    if st.message:
-        parts.append(st.message)
-    if s.result:
-        parts.append(s.result)
     return " · ".join(parts)
+
+
+def event_log(s: RobotSession) -> str:
+    """The last :data:`EVENT_LOG_SIZE` events, newest first (markdown)."""
+    if not s.events:
+        return ""
+    rows = [f"- {time.strftime('%H:%M:%S', time.localtime(t))} {text}" for t, text in reversed(s.events)]
+    return "\n".join(rows)
 
 
 def preview(s: RobotSession, codec: Any, actions_text: str) -> tuple[list[list[Any]], list[tuple[Any, Any]]]:
@@ -154,8 +173,10 @@ def execute(s: RobotSession) -> str:
             s.result = f"{'stopped after' if stopped else 'done:'} {len(sent)} of {len(targets)} moves"
         except DRError as e:
             s.result = f"refused: {e}"
+        s.note(s.result)
 
     s.result = ""
+    s.note(f"executing {len(targets)} move(s)")
     s.thread = threading.Thread(target=work, name="xarm-execute", daemon=True)
     s.thread.start()
     return status_text(s)

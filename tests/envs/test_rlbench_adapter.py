@@ -10,24 +10,26 @@ import types
 import numpy as np
 import pytest
 
-from dr_core.envs.base import Env, FailureReason
-from dr_core.envs.exceptions import EnvError, UnknownTaskError
-from dr_core.envs.rlbench_adapter import (
+from dr_core.envs.agnostos import (
     AGNOSTOS_SEEN,
     AGNOSTOS_UNSEEN_L1,
     AGNOSTOS_UNSEEN_L2,
+    agnostos_split,
+    agnostos_tasks,
+)
+from dr_core.envs.base import Env, FailureReason
+from dr_core.envs.exceptions import EnvError, UnknownTaskError
+from dr_core.envs.rlbench_adapter import (
     RLBenchEnv,
     RLBenchEnvConfig,
     RLBenchNotInstalledError,
-    agnostos_split,
-    agnostos_tasks,
     load_rlbench,
     task_class_name,
     to_rlbench_action,
 )
-from dr_core.importers.rlbench_fixture import intrinsics, write_episode
 from dr_core.importers.rlbench_images import world_to_pixels
 from dr_core.importers.rlbench_pickle import RLBenchDemo
+from tests.rlbench_fixture import intrinsics, write_episode
 
 SIZE = 32
 K = intrinsics(SIZE)

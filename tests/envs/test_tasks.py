@@ -23,7 +23,7 @@ def test_registry_mirrors_agnostos_splits():
 
 
 def test_shared_names_keep_the_agnostos_split_and_level():
-    from dr_core.envs.rlbench_adapter import (
+    from dr_core.envs.agnostos import (
         AGNOSTOS_SEEN,
         AGNOSTOS_UNSEEN_L1,
         AGNOSTOS_UNSEEN_L2,

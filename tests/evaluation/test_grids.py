@@ -6,8 +6,8 @@ from dataclasses import replace
 
 import pytest
 
-from dr_core.evaluation import EvalConfig, EvalError, make_grid
-from dr_core.evaluation.grids import build_predictor
+from dr_core.evaluation import EvalConfig, make_grid
+from dr_core.methods import Method, MethodError, build_planner, build_predictor
 
 
 def cfg(**kw):
@@ -81,7 +81,7 @@ def test_zero_demos_is_a_zero_shot_prompt(shipped_copy, hashed_llm):
     ws = Workspace(shipped_copy, zero.dr_config(c.dr_config), BackendConfig(encoder="none", planner="expert"))
     llm = hashed_llm()
     ws.use_llm(llm)
-    planner = ws.planner(task="close_drawer", seed=10_000)
+    planner = build_planner(Method(planner="expert"), ws, task="close_drawer", seed=10_000)
     d = build_predictor(zero, ws, planner, seed=0).predict(_query(ws))
     sections = [s["kind"] for s in d.trace.prompt["sections"]]
     assert sections == ["system", "query"] and d.ok and llm.calls == 1
@@ -92,7 +92,7 @@ def test_recomposer_component_switches_change_the_demo_selection(shipped_copy):
 
     c = replace(cfg(predictor="recompose"), library=str(shipped_copy))
     ws = Workspace(shipped_copy, c.dr_config, BackendConfig(encoder="none", planner="expert"))
-    planner = ws.planner(task="close_drawer", seed=10_000)
+    planner = build_planner(Method(planner="expert"), ws, task="close_drawer", seed=10_000)
     q = _query(ws)
     sel = {}
     for m in make_grid(c):
@@ -108,10 +108,8 @@ def test_recomposer_component_switches_change_the_demo_selection(shipped_copy):
 
 
 def test_unknown_predictor_kind():
-    from dr_core.evaluation.grids import Method
-
-    with pytest.raises(EvalError, match="valid: icl, recompose"):
-        build_predictor(Method(name="x", predictor="vla"), None, None, 0)
+    with pytest.raises(MethodError, match="valid: icl, recompose"):
+        Method(name="x", predictor="vla")
 
 
 def test_an_evaluation_seed_redraws_the_baseline_and_reseeds_the_llm_sampler(shipped_copy, hashed_llm):
@@ -120,7 +118,7 @@ def test_an_evaluation_seed_redraws_the_baseline_and_reseeds_the_llm_sampler(shi
     c = replace(cfg(), library=str(shipped_copy))
     ws = Workspace(shipped_copy, c.dr_config, BackendConfig(encoder="none", planner="expert"))
     ws.use_llm(hashed_llm())
-    planner = ws.planner(task="close_drawer", seed=10_000)
+    planner = build_planner(Method(planner="expert"), ws, task="close_drawer", seed=10_000)
     for m in make_grid(c):
         p = build_predictor(m, ws, planner, seed=2)
         assert (p.config.random_seed, p.config.sampling_seed) == (44, 2)

@@ -48,7 +48,7 @@ def test_the_llm_planner_grid_has_a_separate_oracle_plan_row(recompose_config):
     methods = make_grid(llm_cfg)
     assert [m.name for m in methods][-1] == "recompose/cdl (oracle plan)" and methods[-1].oracle
     assert not any(m.oracle for m in methods[:-1])
-    assert not any(m.oracle for m in make_grid(recompose_config))  # expert runs: all rows are oracle
+    assert all(m.oracle for m in make_grid(recompose_config))  # expert runs: all rows are oracle
     assert len(make_grid(replace(llm_cfg, oracle_row=False))) == 3
 
 

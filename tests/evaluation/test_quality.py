@@ -31,3 +31,30 @@ def test_recall_grows_from_zero_demos_and_beats_random_at_few(recompose_config):
     md = quality_markdown(q)
     assert "Coverage-aware library (demos=5)" in md and f"| {L2_TASK} | 2 |" in md
     assert "| demos=5 | dual | 2 | 3 |" in md and "expert planner: S_hat is the expert plan" in md
+
+
+def test_a_task_that_fails_is_reported_and_the_others_still_measured(recompose_config):
+    from dr_core.workspace import BackendConfig, Workspace
+
+    cfg = replace(
+        recompose_config, tasks=("close_drawer", L2_TASK), grid="demos", grid_values=("5",), seeds=1
+    )
+    ws = Workspace(cfg.library, cfg.dr_config, BackendConfig(encoder="none", planner="expert"))
+    real = ws.expert_plan
+
+    def broken(task, *a, **kw):
+        if task == "close_drawer":
+            raise RuntimeError("the expert of close_drawer fell over")
+        return real(task, *a, **kw)
+
+    ws.expert_plan = broken
+    try:
+        q = retrieval_quality(cfg, workspace=ws)
+    finally:
+        ws.close()
+    assert set(q["tasks"]) == {L2_TASK}
+    assert q["skipped"] == {"close_drawer": "RuntimeError: the expert of close_drawer fell over"}
+    assert (
+        "**close_drawer not measured**: RuntimeError: the expert of close_drawer fell over"
+        in quality_markdown(q)
+    )

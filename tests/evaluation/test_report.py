@@ -81,7 +81,7 @@ def test_markdown_is_laid_out_like_the_paper():
 def test_reference_numbers_agree_with_the_published_averages():
     refs = {r.method: r for r in reference_results()}
     assert refs["D&R (Qwen2.5-7B)"].overall == (26.4, 1.3) and refs["X-ICM (72B)"].level1[0] == 37.6
-    from dr_core.envs.rlbench_adapter import AGNOSTOS_UNSEEN_L1, AGNOSTOS_UNSEEN_L2
+    from dr_core.envs.agnostos import AGNOSTOS_UNSEEN_L1, AGNOSTOS_UNSEEN_L2
 
     for name in ("X-ICM (7B)", "D&R (Qwen2.5-7B)"):
         r = refs[name]

@@ -37,7 +37,7 @@ class CupPlanner(BaseClient):
 
 
 def test_agnostos_task_lists_resolve_for_rlbench():
-    from dr_core.envs.rlbench_adapter import AGNOSTOS_UNSEEN_L1, AGNOSTOS_UNSEEN_L2
+    from dr_core.envs.agnostos import AGNOSTOS_UNSEEN_L1, AGNOSTOS_UNSEEN_L2
 
     assert resolve_tasks("unseen", "rlbench") == AGNOSTOS_UNSEEN_L1 + AGNOSTOS_UNSEEN_L2
     assert resolve_tasks("unseen_l2", "rlbench") == AGNOSTOS_UNSEEN_L2

@@ -6,7 +6,7 @@ import shutil
 
 import pytest
 
-from dr_core.importers.rlbench_fixture import write_dataset
+from tests.rlbench_fixture import write_dataset
 
 
 @pytest.fixture(scope="session")

@@ -6,7 +6,7 @@ import json
 
 from dr_core.cli import main
 from dr_core.data.store import load_library
-from dr_core.importers.rlbench_fixture import OBJECT_NAMES
+from tests.rlbench_fixture import OBJECT_NAMES
 
 
 def test_cli_imports_into_a_library_and_reports(rlbench_dataset, tmp_path, capsys):
@@ -23,7 +23,7 @@ def test_cli_imports_into_a_library_and_reports(rlbench_dataset, tmp_path, capsy
 
 
 def test_cli_reports_bad_episodes_and_exits_nonzero(tmp_path, capsys):
-    from dr_core.importers.rlbench_fixture import write_dataset
+    from tests.rlbench_fixture import write_dataset
 
     write_dataset(tmp_path / "data", episodes=2)
     (tmp_path / "data/stack_blocks/all_variations/episodes/episode1/low_dim_obs.pkl").write_bytes(b"junk")

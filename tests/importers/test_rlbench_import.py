@@ -11,17 +11,17 @@ import pytest
 
 from dr_core.actions import ActionCodec
 from dr_core.exceptions import LibraryError
+from dr_core.importers.batch import import_rlbench
 from dr_core.importers.exceptions import RLBenchImportError
 from dr_core.importers.rlbench import (
     RLBenchImportConfig,
     find_episodes,
     import_episode,
-    import_rlbench,
     load_object_names,
     save_to_library,
 )
-from dr_core.importers.rlbench_fixture import OBJECT_NAMES, write_episode
 from dr_core.keyframes import discover_keyframes
+from tests.rlbench_fixture import OBJECT_NAMES, write_episode
 
 NAMED = RLBenchImportConfig(object_names=OBJECT_NAMES)
 

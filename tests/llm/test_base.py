@@ -30,7 +30,8 @@ def test_settings_validation(kwargs, message):
 def test_settings_and_completion_round_trip():
     s = GenerationSettings(max_new_tokens=9, temperature=0.0, stop=("\n",))
     assert GenerationSettings.from_dict(s.to_dict()) == s
-    with pytest.raises(LLMConfigError, match="valid: max_new_tokens, seed, stop, temperature, top_p"):
+    valid = "valid: max_new_tokens, seed, stop, temperature, top_logprobs, top_p"
+    with pytest.raises(LLMConfigError, match=valid):
         GenerationSettings.from_dict({"max_tokens": 3})
     c = Completion(text="x", model="m", backend="b", prompt_tokens=3, errors=("e",), value=(1,))
     back = Completion.from_dict(c.to_dict())

@@ -179,11 +179,11 @@ def test_random_logits_still_give_valid_plans(seed, engine):
     assert all(o in ("red_block", "plate", "drawer-2") for lab in labels for o in lab.objects)
 
 
-def test_token_index_recovers_byte_level_text():
-    from dr_core.llm.constraints import TokenIndex
+def test_token_vocab_recovers_byte_level_text():
+    from dr_core.llm.token_vocab import TokenVocab
 
     tok = _tok()
-    idx = TokenIndex(tok)
+    idx = TokenVocab(tok)
     for text in ["[[12, 3", " Place[red_block, plate]"]:
         ids = tok(text, add_special_tokens=False)["input_ids"]
         assert "".join(idx.texts[i] for i in ids) == text

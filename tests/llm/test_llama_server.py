@@ -180,3 +180,19 @@ def test_what_this_server_refuses_and_ignores(server):
     except ConstraintFailedError as e:  # an invalid reply is the expected outcome
         text = e.attempts[0][0]
     assert not con.complies(text)
+
+
+def test_the_servers_token_probabilities_reach_the_completion(server):
+    from dr_core.llm.logprobs import action_integers
+
+    cl = client(server, guided="grammar")
+    con = action_constraint(max_actions=1)
+    s = GenerationSettings(max_new_tokens=40, temperature=0.0, top_logprobs=3)
+    c = cl.complete(system_user(SYSTEM, ACTION_QUERIES[0]), s, con)
+    assert c.logprobs, "llama_cpp.server (logits_all on by default) gives logprobs"
+    assert "".join(t.token for t in c.logprobs).startswith(c.text)
+    # Its top 3 of the raw scores, plus the drawn token where the grammar chose one outside them.
+    assert all(len(t.top) in (3, 4) and t.top[0].allowed is None for t in c.logprobs)
+    assert any(len(t.top) == 4 for t in c.logprobs)  # the grammar overrode the model somewhere
+    ints = action_integers(c.text, c.logprobs, con.upper)
+    assert [i.value for i in ints] == list(c.value[0]) and all(0 < i.prob <= 1 for i in ints)

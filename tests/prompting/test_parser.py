@@ -54,6 +54,23 @@ def test_too_many_actions():
     assert "3 actions, at most 2 allowed; dropped the last 1" in r.issues[0].message
 
 
+def test_an_action_count_other_than_the_plan_length_is_a_warning_naming_both():
+    reply = "[" + ", ".join(["[1, 2, 3, 4, 5, 6, 1]"] * 10) + "]"
+    r = parse_actions(reply, plan_skills=7)
+    assert r.ok and kinds(r) == ["plan_mismatch"]  # a warning: the actions still run
+    assert "10 action(s) against a 7-skill plan" in r.issues[0].message
+    assert r.summary().splitlines()[0] == "10 action(s), 0 error(s), 1 warning(s)"
+    assert "expected 7" in r.summary()
+    short = parse_actions("[[1, 2, 3, 4, 5, 6, 1]]", plan_skills=3)
+    assert "1 action(s) against a 3-skill plan: fewer" in short.issues[0].message
+    assert parse_actions(reply, plan_skills=10).issues == ()  # one action per skill: clean
+    assert parse_actions(reply).issues == ()  # no plan known: nothing to compare
+    # A result parsed without the plan gets the check later, once (not twice).
+    later = parse_actions(reply).against_plan(7).against_plan(7)
+    assert kinds(later) == ["plan_mismatch"] and later.to_dict()["issues"][0]["kind"] == "plan_mismatch"
+    assert parse_actions("no actions", plan_skills=7).issues[0].kind == "no_list"  # no count to compare
+
+
 def test_code_fences_are_formatting_not_prose():
     r = parse_actions("```json\n[[1, 2, 3, 4, 5, 6, 1]]\n```")
     assert r.ok and r.issues == ()

@@ -48,7 +48,7 @@ def test_import_outside_the_configured_roots_is_refused(open_dashboard):
 
 
 def test_import_under_a_data_root_is_allowed(open_dashboard):
-    from dr_core.importers.rlbench_fixture import write_dataset
+    from tests.rlbench_fixture import write_dataset
 
     c, ctx, root = open_dashboard
     write_dataset(root / "data" / "rlbench", episodes=1)

@@ -12,7 +12,7 @@ import pytest
 
 from dr_core.exceptions import DRError
 from dr_core.importers import import_rlbench
-from dr_core.importers.rlbench_fixture import write_dataset, write_episode
+from tests.rlbench_fixture import write_dataset, write_episode
 from dr_core.importers.rlbench_pickle import RLBenchDemo, dumps_rlbench, safe_loads
 from dr_core.importers.sandbox import SandboxLimits
 from tests.security.payloads import BOMBS, call, glob, long, text, tup

@@ -17,7 +17,21 @@ def test_parse_and_format():
     assert (lab.verb, lab.objects) == ("Place", ("red_block", "plate"))
     assert str(lab) == "Place[red_block, plate]"
     assert lab.movable == "red_block" and lab.target == "plate"
-    assert str(SkillLabel.parse("  grasp[ cup ]")) == "Grasp[cup]"  # case and spaces normalised
+    assert str(SkillLabel.parse("  Grasp[ cup ]")) == "Grasp[cup]"  # spaces normalised
+
+
+@pytest.mark.parametrize("text", ["insert[peg, hole]", "GRASP[cup]", "reach[cup]"])
+def test_a_verb_in_another_letter_case_is_an_error_naming_the_valid_verbs(text):
+    # The constrained grammar only emits the vocabulary's spelling; the parser must agree
+    # rather than report "insert[...]" valid.
+    with pytest.raises(SkillLabelError) as e:
+        SkillLabel.parse(text)
+    msg = str(e.value)
+    right = text.split("[")[0].capitalize()
+    assert f"Did you mean {right!r}?" in msg and "letter case" in msg
+    assert "Valid verbs: " + ", ".join(VOCAB.names) in msg
+    with pytest.raises(SkillLabelError, match="plan step 2: unknown verb 'grasp'"):
+        parse_plan("Reach[cup], grasp[cup]")
 
 
 def test_vocabulary_is_data_with_arities():

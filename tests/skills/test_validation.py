@@ -61,3 +61,13 @@ def test_length_mismatch_is_an_error_not_an_exception():
     report = validate_labels(["Reach[a]"], [True], MOVABLE)
     assert not report.ok and "1 labels need the gripper state at 2 keyframes" in str(report)
     assert report.to_dict()["ok"] is False
+
+
+def test_a_lowercase_verb_is_reported_with_the_valid_verbs():
+    report = validate_labels(
+        ["Reach[red_block]", "grasp[red_block]"], [True, True, False], MOVABLE, scene_objects={"red_block"}
+    )
+    assert not report.ok
+    (msg,) = [str(e) for e in report.errors]
+    assert msg.startswith("segment 2: unknown verb 'grasp'. Did you mean 'Grasp'?")
+    assert "Valid verbs: Reach, Move, Grasp" in msg

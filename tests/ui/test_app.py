@@ -44,7 +44,9 @@ def test_library_tab_open_check_and_save(client):
     out = c.predict(demo.id, api_name="/open_demo")
     header = out[1]
     assert demo.id in header and demo.instruction in header
-    assert "valid" == c.predict("Reach[nothing]", api_name="/check_label") or True
+    unknown = c.predict("Reach[nothing]", api_name="/check_label")
+    assert "error: object(s) ['nothing'] not in the scene" in unknown
+    assert c.predict(str(demo.skills[0]), api_name="/check_label") == "valid"  # its own label
     verdict = c.predict("Fly[x]", api_name="/check_label")
     assert "unknown verb 'Fly'" in verdict
     other = next(o for o in sorted(demo.keyframes[0].scene) if o not in demo.skills[0].objects)
@@ -145,7 +147,7 @@ def test_one_live_rollout_at_a_time_in_the_shared_3d_view(ws):
 
 
 def test_rlbench_import_through_the_dashboard(client, tmp_path):
-    from dr_core.importers.rlbench_fixture import write_dataset
+    from tests.rlbench_fixture import write_dataset
     from ui.access import AccessPolicy
 
     c, ctx = client
@@ -153,3 +155,94 @@ def test_rlbench_import_through_the_dashboard(client, tmp_path):
     write_dataset(tmp_path / "rlbench", episodes=1)
     summary = c.predict(str(tmp_path / "rlbench"), str(tmp_path / "imported"), "", api_name="/import_rlbench")
     assert "written to" in summary and (tmp_path / "imported" / "library.db").exists()
+
+
+def test_settings_refuse_a_model_the_backend_cannot_load(client):
+    """transformers takes a model folder or hub id, llama-cpp a .gguf file: the other kind is
+    refused with a message naming what is valid, and the backends stay as they were."""
+    c, ctx = client
+    before = ctx.ws.backends
+    tmp_path = ctx.ws.root / "models"  # inside the data root: no login needed
+    tmp_path.mkdir()
+    gguf = tmp_path / "qwen.gguf"
+    gguf.write_bytes(b"GGUF")
+    with pytest.raises(Exception, match="transformers backend takes a model folder .* choose LLM llama-cpp"):
+        c.predict("transformers", str(gguf), "", "none", "expert", api_name="/apply_backends")
+    hf = tmp_path / "hf-model"
+    hf.mkdir()
+    (hf / "config.json").write_text("{}")
+    with pytest.raises(Exception, match="llama-cpp backend takes a .gguf file.*goes with LLM transformers"):
+        c.predict("llama-cpp", str(hf), "", "none", "expert", api_name="/apply_backends")
+    with pytest.raises(Exception, match=r"that folder holds qwen.gguf: give one of them"):
+        c.predict("llama-cpp", str(tmp_path), "", "none", "expert", api_name="/apply_backends")
+    assert ctx.ws.backends == before
+
+
+def test_array_images_reach_the_cache_whole(ws, tmp_path):
+    """The rollout's camera strip is sent as arrays on every poll; Gradio rewrote each cached
+    file in place, so a browser could read one half-written (h11: "Too little data for
+    declared Content-Length"). After build_app the file is written once, atomically."""
+    import os
+    import threading
+
+    import numpy as np
+    from gradio import processing_utils
+
+    from ui.app import build_app
+    from ui.context import UIContext
+
+    build_app(UIContext(ws=ws))
+    rng = np.random.default_rng(0)
+    arr = rng.integers(0, 255, (192, 192, 3), dtype=np.uint8)  # noise: a large file
+    path = processing_utils.save_img_array_to_cache(arr, str(tmp_path))
+    size, inode = os.path.getsize(path), os.stat(path).st_ino
+    short, stop = [], threading.Event()
+
+    def read() -> None:
+        while not stop.is_set():
+            n = len(open(path, "rb").read())
+            if n != size:
+                short.append(n)
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    try:
+        for _ in range(50):  # as 50 polls re-sending the same strip image
+            assert processing_utils.save_img_array_to_cache(arr, str(tmp_path)) == path
+    finally:
+        stop.set()
+        reader.join()
+    assert not short and os.stat(path).st_ino == inode  # never rewritten, never seen short
+    other = processing_utils.save_img_array_to_cache(arr[::-1].copy(), str(tmp_path))
+    assert other != path and os.path.getsize(other) > 0 and not list(tmp_path.rglob(".image.*"))
+
+
+def test_errors_are_shown_as_typed_in_toasts():
+    """Gradio renders a toast as HTML: every message goes out escaped, exactly once."""
+    from dr_core.exceptions import DRError
+    from ui.errors import ui_handler
+
+    @ui_handler
+    def inner():
+        raise DRError("give the folder holding <task>/... episode folders & more")
+
+    @ui_handler
+    def plain():
+        raise gr.Error("a <b> tag")
+
+    outer = ui_handler(inner)  # nested handlers must not escape twice
+    with pytest.raises(gr.Error) as e:
+        outer()
+    assert e.value.message == "give the folder holding &lt;task&gt;/... episode folders &amp; more"
+    with pytest.raises(gr.Error) as e:
+        plain()
+    assert e.value.message == "a &lt;b&gt; tag"
+
+
+def test_quick_evaluation_run_writes_only_where_allowed(client, tmp_path):
+    """The Evaluation tab's button writes a run: without a login, only into the server's runs
+    folder or under a data root."""
+    c, _ = client
+    with pytest.raises(Exception, match="runs folder .* is outside the folders"):
+        c.predict(str(tmp_path / "elsewhere"), api_name="/eval_quick_run")
+    assert not (tmp_path / "elsewhere").exists()

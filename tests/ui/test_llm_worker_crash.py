@@ -16,6 +16,8 @@ pytest.importorskip("gradio")
 pytest.importorskip("mujoco")
 from gradio_client import Client  # noqa: E402
 
+pytestmark = pytest.mark.slow  # the real llama.cpp worker process, crashed and restarted
+
 
 def _free_port() -> int:
     with socket.socket() as s:

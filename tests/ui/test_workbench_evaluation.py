@@ -44,3 +44,19 @@ def test_not_a_run(tmp_path):
     assert wb.list_runs(tmp_path / "nothing") == []
     with pytest.raises(DRError, match="not an evaluation run"):
         wb.run_view(str(tmp_path))
+
+
+def test_the_empty_tab_hint_is_the_quick_run_command(tmp_path, library_dir):
+    """The hint's shell command, with its line continuations, is exactly the quick run's."""
+    import shlex
+
+    hint = wb.quick_run_hint(tmp_path / "runs", library_dir)
+    assert "No evaluation runs" in hint
+    cmd = hint.split("```\n")[1].split("\n```")[0].replace(" \\\n", " ")
+    args = shlex.split(cmd)
+    assert args[0] == "dr" and args[1:] == wb.quick_run_args(tmp_path / "runs", library_dir)
+    assert args[-1] == str((tmp_path / "runs" / wb.QUICK_RUN).resolve())
+    assert "--library" in args and "--resume" in args  # a rerun continues instead of failing
+    from dr_core.cli import build_parser
+
+    build_parser().parse_args(args[1:])  # every flag is one `dr eval` has

@@ -47,6 +47,8 @@ def test_plan_rank_prompt_and_llm(ws, session):
     assert diff2 == "(identical to the previous run)"
     reply, report, actions = wb.run_llm(ws, session)
     assert reply.startswith("[[60, 40, 30") and report.startswith("2 action(s), 0 error(s)")
+    n = len(session.plan)  # the report compares the action count with the plan's length
+    assert (f"plan_mismatch: 2 action(s) against a {n}-skill plan" in report) == (n != 2)
     assert actions[0][1] == "[60, 40, 30, 0, 36, 36, 1]" and actions[0][3]  # the expert's action beside it
     trace = json.loads(json.dumps(session.trace()))
     assert trace["prompt"]["sections"][0]["name"] == "system" and trace["reply"] == reply
@@ -79,3 +81,74 @@ def test_llm_failure_is_reported_not_raised(ws, session):
     wb.run_planner(ws, session)
     reply, report, actions = wb.run_llm(ws, session)
     assert "LLM error" in report and "no_list" in report and reply == "sorry, I cannot"
+
+
+def test_a_failed_retrieve_clears_the_stale_state_and_says_why(ws, session):
+    plan = wb.run_planner(ws, session)
+    wb.retrieve_edited(ws, session, plan, [], [], "sa-icl")
+    wb.build_prompt_view(ws, session)
+    assert session.prompt is not None
+    with pytest.raises(SkillLabelError, match="plan step 1"):
+        wb.retrieve_edited(ws, session, "Jump[a]", [], [], "sa-icl")
+    assert session.retrieval is None and session.prompt is None and session.retrieve_error
+    for step in (wb.build_prompt_view, wb.run_llm):  # neither may use the old ranking or plan
+        with pytest.raises(DRError, match="the last Retrieve failed .*plan step 1"):
+            step(ws, session)
+    wb.retrieve_edited(ws, session, "Reach[red_block], Grasp[red_block]", [], [], "sa-icl")
+    text, _, _ = wb.build_prompt_view(ws, session)
+    assert not session.retrieve_error and "Reach[red_block], Grasp[red_block]" in text
+
+
+class _ProbLLM:
+    """A chat model with token probabilities whose reply changes when the prompt does: the
+    what-if must show the new reply beside the old one."""
+
+    def __new__(cls):
+        from dr_core.llm.base import BaseClient, Completion
+        from dr_core.llm.logprobs import TokenAlternative, TokenLogprobs
+
+        class _Client(BaseClient):
+            name, model = "scripted-probs", "script"
+
+            first_user = None
+
+            def _generate(self, messages, settings, constraint):
+                user = messages[-1].content
+                self.first_user = self.first_user or user
+                ix = 60 if user == self.first_user else 61  # the edited prompt gets another reply
+                text = f"[[{ix}, 40, 30, 0, 36, 36, 1]]"
+                lp = None
+                if settings.top_logprobs:
+                    alts = lambda ch: (TokenAlternative(ch, -0.2, True), TokenAlternative("9", -2.0, False))  # noqa: E731
+                    lp = tuple(TokenLogprobs(ch, -0.2, alts(ch), i) for i, ch in enumerate(text))
+                return Completion(text=text, model=self.model, backend=self.name, logprobs=lp)
+
+        return _Client()
+
+
+def test_heat_strip_and_what_if(ws, session):
+    from ui import heat_strip
+
+    ws.use_llm(_ProbLLM())
+    wb.run_planner(ws, session)
+    wb.build_prompt_view(ws, session)
+    wb.run_llm(ws, session)
+    strip = session.strip
+    assert [i["value"] for i in strip["integers"]] == [60, 40, 30, 0, 36, 36, 1]
+    ix = strip["integers"][0]
+    assert ix["field"] == "ix" and ix["allowed"] == [0, 99] and ix["tokens"] == ["6", "0"]
+    assert abs(ix["prob"] - 0.67032) < 1e-3  # two tokens at p = e^-0.2 each
+    assert [a["text"] for a in ix["alternatives"]][:1] == ["60"]
+    nine = {"text": "9", "prob": pytest.approx(0.135, abs=1e-3), "inside": False}  # gripper 9: out of 0..1
+    assert strip["integers"][6]["alternatives"][-1] == nine
+    html = heat_strip.render(strip)
+    assert "allowed 0..99" in html and "✗" in html and ">60</span>" in html
+    system, user = wb.whatif_text(session, ["demo 1"])
+    assert system == session.prompt.system and len(user) < len(session.prompt.user)
+    with pytest.raises(DRError, match="no demo section demo 99 .*valid: demo 1"):
+        wb.whatif_text(session, ["demo 99"])
+    w = wb.run_whatif(ws, session, system, user)
+    assert w["before"] is strip and w["after"]["integers"][0]["value"] == 61
+    assert w["changed"] == [[1, "ix", 60, 61]] and session.trace()["whatif"]["reply"] == w["reply"]
+    no_probs = wb.heat_strip(session.strip and None, "", (99,) * 7)
+    assert "no completion" in no_probs["note"]

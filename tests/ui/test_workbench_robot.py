@@ -73,10 +73,29 @@ def test_stop_interrupts_a_real_motion():
 
 
 def test_dashboard_import_of_an_rlbench_folder(tmp_path):
-    from dr_core.importers.rlbench_fixture import write_dataset
+    from tests.rlbench_fixture import write_dataset
 
     write_dataset(tmp_path / "rlbench", episodes=2)
     summary, report = importing.import_rlbench_folder(str(tmp_path / "rlbench"), str(tmp_path / "lib"))
     assert "python3 app.py --library" in summary and (tmp_path / "lib" / "library.db").exists()
     with pytest.raises(DRError, match="RLBench folder not found"):
         importing.import_rlbench_folder(str(tmp_path / "nope"), str(tmp_path / "lib2"))
+
+
+def test_the_status_line_is_the_current_state_and_the_events_are_bounded():
+    s = wb.RobotSession()
+    wb.connect(s, "10.0.0.1", dry_run=True, auth_enabled=False, api=FakeXArmAPI())
+    wb.preview(s, CODEC, ACTIONS)
+    wb.arm(s, confirmed=True)
+    for _ in range(6):  # runs and stops pile up events...
+        wb.execute(s)
+        s.thread.join(timeout=30)
+        wb.stop(s)
+        wb.arm(s, confirmed=True)
+    wb.stop(s)
+    line = wb.status_text(s)
+    assert line.count("stopped") == 1 and "done:" not in line and "armed (dry run)" not in line, line
+    events = wb.event_log(s).splitlines()
+    assert len(events) == wb.EVENT_LOG_SIZE and "stopped: stop button" in events[0]  # newest first
+    wb.connect(s, "", dry_run=True, auth_enabled=False, api=FakeXArmAPI())  # a new connection
+    assert "stopped" not in wb.status_text(s) and "connected to no robot" in wb.event_log(s).splitlines()[0]

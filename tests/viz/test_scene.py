@@ -83,3 +83,22 @@ def test_capsule_extent():
     v, _ = meshes.capsule(0.1, 0.2)
     assert v[:, 2].min() == pytest.approx(-0.3) and v[:, 2].max() == pytest.approx(0.3)
     assert np.linalg.norm(v[:, :2], axis=1).max() == pytest.approx(0.1)
+
+
+def test_the_view_is_framed_on_the_workspace(server):
+    """The initial camera looks at the work area's centre from close enough that the box fills
+    most of a wide view (the issue: the scene filled about a quarter of the frame)."""
+    from dr_core.viz.scene import VIEW_FOV_DEG, WORKSPACE_HI, WORKSPACE_LO, camera_for_box, frame_camera
+
+    frame_camera(server, WORKSPACE_LO, WORKSPACE_HI)
+    pos, look = np.asarray(server.initial_camera.position), np.asarray(server.initial_camera.look_at)
+    assert server.initial_camera.fov == pytest.approx(np.radians(VIEW_FOV_DEG))
+    # Project the box's corners with that camera (the tab's wide view: aspect 2.2).
+    from dr_core.viz.scene import _project
+
+    corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    corners = np.where(corners > 0, WORKSPACE_HI, WORKSPACE_LO)
+    u, v, _, _ = _project(corners, pos, look, np.tan(np.radians(VIEW_FOV_DEG) / 2), 2.2)
+    assert np.all(np.abs(u) <= 1.0) and np.all(np.abs(v) <= 1.0)  # all of the work area in view...
+    assert v.max() - v.min() >= 1.8 and u.max() - u.min() >= 1.0  # ...filling the frame's height
+    assert camera_for_box(WORKSPACE_LO, WORKSPACE_HI) == (tuple(pos), tuple(look))

@@ -35,10 +35,7 @@ def open_demo(ctx: UIContext, demo_id: str) -> tuple[dict[str, Any], list[tuple[
         raise gr.Error("pick a demo in the episode list first")
     view = wb.demo_view(ctx.ws, demo_id)
     items = [
-        (
-            f.image,
-            f"{f.index}: {f.label or '(o_0)' if f.index == 0 else f.label or '(unlabelled)'}  {f.action}",
-        )
+        (f.image, "0: o_0 (start)" if f.index == 0 else f"{f.index}: {f.label or '(unlabelled)'}  {f.action}")
         for f in view.frames
         if f.image
     ]
@@ -47,8 +44,28 @@ def open_demo(ctx: UIContext, demo_id: str) -> tuple[dict[str, Any], list[tuple[
         f"{' · FLAGGED' if view.flagged else ''}\n\n> {view.instruction}\n\n"
         f"movable: {', '.join(view.movable) or '(none)'} · scene objects: {', '.join(view.scene_objects)}"
     )
-    state = {"demo_id": view.demo_id, "version": view.version, "k": 1 if len(view.frames) > 1 else 0}
-    return state, items, header, len(view.frames) - 1
+    kmax = len(view.frames) - 1
+    state = {"demo_id": view.demo_id, "version": view.version, "k": min(1, kmax), "kmax": kmax}
+    return state, items, header, kmax
+
+
+def step_keyframe(state: dict[str, Any], k: Any, step: int) -> int:
+    """Keyframe k + step, kept within the open demo's 0..K (the slider rejects anything else,
+    and every panel reading it would then show an error)."""
+    if not state:
+        return 0
+    kmax = int(state.get("kmax", 0))
+    return int(max(0, min(kmax, int(k or 0) + step)))
+
+
+def filtered(ctx: UIContext, current: str | None, *filters: Any) -> tuple[list[list[Any]], Any]:
+    """(episode rows, the demo dropdown): the dropdown offers the rows' demos, and a demo the
+    filter hides is replaced by the first one shown (nothing matches: the open demo stays)."""
+    rows = episodes(ctx, *filters)
+    ids = [r[0] for r in rows]
+    if not ids:
+        return rows, gr.Dropdown()
+    return rows, gr.Dropdown(choices=ids, value=current if current in ids else ids[0])
 
 
 def keyframe(ctx: UIContext, state: dict[str, Any], k: int) -> tuple[str | None, str, str, str]:
@@ -150,7 +167,7 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
     verbs = [v.name for v in ws.store.vocabulary]
     state = gr.State({})
     with gr.Row():
-        f_task = gr.Dropdown([ANY, *tasks], value=ANY, label="task")
+        f_task = gr.Dropdown([ANY, *tasks], value=ANY, label="task", elem_id="f-task")
         f_split = gr.Dropdown([ANY, "seen", "unseen"], value=ANY, label="split")
         f_skill = gr.Dropdown([ANY, *verbs], value=ANY, label="skill")
         f_status = gr.Dropdown([ANY, *wb.STATUSES], value=ANY, label="label status")
@@ -168,8 +185,18 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
         demo_id = gr.Dropdown(ids, value=ids[0] if ids else None, label="demo", elem_id="demo-id", scale=3)
         prev_ep = gr.Button("◀ episode (p)", elem_id="ep-prev", size="sm")
         next_ep = gr.Button("episode ▶ (n)", elem_id="ep-next", size="sm")
-    header = gr.Markdown()
-    strip = gr.Gallery(label="keyframes", columns=8, height=170, allow_preview=False, elem_id="filmstrip")
+    header = gr.Markdown(elem_id="demo-header")
+    # Whole frames (contain, not cover), one column width each even for a one-frame strip; one
+    # row of 8 shows at once (longer demos scroll inside the strip).
+    strip = gr.Gallery(
+        label="keyframes",
+        columns=8,
+        height=200,
+        object_fit="contain",
+        fit_columns=False,
+        allow_preview=False,
+        elem_id="filmstrip",
+    )
     with gr.Row():
         with gr.Column(scale=2):
             image = gr.Image(label="keyframe", height=300, interactive=False, elem_id="kf-image")
@@ -193,7 +220,13 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
                 flag_note = gr.Textbox(label="flag note", scale=3)
                 flag_b = gr.Button("Set flag", size="sm")
     views = gr.Gallery(
-        label="all cameras at this keyframe", columns=5, height=230, allow_preview=False, elem_id="kf-views"
+        label="all cameras at this keyframe",
+        columns=5,
+        height=280,
+        object_fit="contain",
+        fit_columns=False,
+        allow_preview=False,
+        elem_id="kf-views",
     )
     with gr.Row():
         export_b = gr.Button("Export labels (JSON)")
@@ -204,7 +237,7 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
 
     filters = [f_task, f_split, f_skill, f_status, f_flag]
     for f in filters:
-        f.change(ui_handler(lambda *a: episodes(ctx, *a)), filters, table)
+        f.change(ui_handler(lambda d, *a: filtered(ctx, d, *a)), [demo_id, *filters], [table, demo_id])
 
     def _open(did: str):
         st, items, head, kmax = open_demo(ctx, did)
@@ -240,8 +273,8 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
     camera.change(
         ui_handler(lambda st, k, cam: camera_views(ctx, st, k, cam)), [state, scrub, camera], [image, views]
     )
-    prev_kf.click(lambda k: max(0, int(k) - 1), scrub, scrub)
-    next_kf.click(lambda k, st: int(k) + 1 if st else k, [scrub, state], scrub)
+    prev_kf.click(lambda k, st: step_keyframe(st, k, -1), [scrub, state], scrub)
+    next_kf.click(lambda k, st: step_keyframe(st, k, +1), [scrub, state], scrub)
     label.input(ui_handler(lambda st, t: check(ctx, st, t)), [state, label], verdict, api_name="check_label")
 
     def _after_change(st):

@@ -5,11 +5,15 @@ from typing import Any
 
 import gradio as gr
 
+from dr_core.exceptions import DRError
+from dr_core.methods import method_names
 from dr_core.workbench import retrieval as wb
+from ui import heat_strip
 from ui.context import UIContext
-from ui.errors import ui_handler
+from ui.errors import ui_handler, warning
 
-ABLATIONS = ["sa-icl", "cdl", "ddl", "bs"]
+# The ICL methods of the registry, from the full method down the paper's component table.
+ABLATIONS = list(reversed(method_names("icl")))
 
 
 # -- handlers ------------------------------------------------------------------------------------
@@ -42,11 +46,32 @@ def _ids(text: str) -> list[str]:
 
 
 def rank(ctx: UIContext, s: wb.RetrievalSession, plan_text: str, exclude: str, pin: str, ablation: str):
-    if plan_text.strip() and plan_text.strip() != ", ".join(str(p) for p in s.plan):
-        wb.set_plan(s, plan_text)
-    s.exclude, s.pin, s.ablation = set(_ids(exclude)), _ids(pin), ablation
-    rows, coverage = wb.retrieve(ctx.ws, s)
+    try:
+        rows, coverage = wb.retrieve_edited(ctx.ws, s, plan_text, _ids(exclude), _ids(pin), ablation)
+    except DRError:
+        # Not raised: the session must come back with the error kept and the stale state
+        # cleared (Gradio keeps a handler's state changes only from its return value).
+        return s, [], None
     return s, rows, coverage
+
+
+def after_rank(s: wb.RetrievalSession):
+    """After Retrieve: on failure say so beside the button (and in a toast) and clear what
+    the failed edit made stale (the ranking, the prompt, the reply and its strip)."""
+    if not s.retrieve_error:
+        return ("", *[gr.update()] * 6)
+    warning(f"Retrieve failed: {s.retrieve_error}")
+    msg = (
+        f"**Retrieve failed:** {_md_escape(s.retrieve_error)}  \nNothing below uses this edit: the "
+        "ranking, prompt and reply are cleared until a Retrieve succeeds."
+    )
+    return msg, [], None, "", "", "", heat_strip.render(None)
+
+
+def _md_escape(text: str) -> str:
+    import html
+
+    return html.escape(text, quote=False).replace("[", "\\[").replace("]", "\\]").replace("_", "\\_")
 
 
 def prompt(ctx: UIContext, s: wb.RetrievalSession):
@@ -57,6 +82,41 @@ def prompt(ctx: UIContext, s: wb.RetrievalSession):
 def ask(ctx: UIContext, s: wb.RetrievalSession):
     reply, report, rows = wb.run_llm(ctx.ws, s)
     return s, reply, report, rows
+
+
+def show_strip(s: wb.RetrievalSession) -> str:
+    return heat_strip.render(s.strip)
+
+
+def whatif_start(s: wb.RetrievalSession):
+    """Fill the what-if editor from the prompt just built (demo sections to drop, the texts)."""
+    if s.prompt is None:
+        return gr.update(), gr.update(), gr.update()
+    demos = [sec.name for sec in s.prompt.sections if sec.kind == "demo"]
+    system, user = wb.whatif_text(s)
+    return gr.update(choices=demos, value=[]), system, user
+
+
+def whatif_drop(s: wb.RetrievalSession, drop: list[str]):
+    return wb.whatif_text(s, drop or [])[1]
+
+
+def whatif_run(ctx: UIContext, s: wb.RetrievalSession, system: str, user: str):
+    w = wb.run_whatif(ctx.ws, s, system, user)
+    changed = w["changed"]
+    if not changed:
+        summary = "**Same action integers** as before the edit."
+    else:
+        items = ", ".join(f"action {a} {f}: {b} → {n}" for a, f, b, n in changed[:12])
+        summary = f"**{len(changed)} integer(s) changed:** {items}" + (" …" if len(changed) > 12 else "")
+    return (
+        s,
+        w["reply"],
+        w["report"],
+        heat_strip.render(w["before"], title="before the edit"),
+        heat_strip.render(w["after"], title="after the edit"),
+        summary,
+    )
 
 
 def export(ctx: UIContext, s: wb.RetrievalSession) -> str:
@@ -95,6 +155,7 @@ def build(ctx: UIContext) -> None:
         exclude = gr.Textbox(label="exclude demo ids (comma-separated)")
         pin = gr.Textbox(label="pin demo ids (comma-separated)")
         rank_b = gr.Button("Retrieve", variant="primary", elem_id="ret-rank")
+    rank_status = gr.Markdown(elem_id="ret-rank-status")
     ranking = gr.Dataframe(
         headers=wb.RANKING_COLUMNS,
         interactive=False,
@@ -117,11 +178,26 @@ def build(ctx: UIContext) -> None:
     with gr.Row():
         reply = gr.Textbox(label="raw reply", lines=4, elem_id="ret-reply")
         report = gr.Textbox(label="parse report", lines=4)
+    heat = gr.HTML(heat_strip.render(None), label="token probabilities", elem_id="ret-heat")
     actions = gr.Dataframe(
         headers=["step", "predicted action", "decoded target", "expert action"],
         interactive=False,
         label="decoded actions vs the expert's for the same scene",
     )
+    with gr.Accordion("What if: edit the prompt (drop a demo, change a label) and rerun", open=True):
+        wi_drop = gr.CheckboxGroup([], label="drop demo sections", elem_id="ret-whatif-drop")
+        wi_system = gr.Textbox(label="system text (editable)", lines=3, max_lines=8)
+        wi_user = gr.Textbox(
+            label="user turn: demos and query (editable)", lines=10, max_lines=24, elem_id="ret-whatif-user"
+        )
+        wi_b = gr.Button("Rerun with the edited prompt", elem_id="ret-whatif-run")
+        wi_summary = gr.Markdown(elem_id="ret-whatif-summary")
+        with gr.Row():
+            wi_before = gr.HTML(heat_strip.render(None, title="before the edit"), elem_id="ret-whatif-before")
+            wi_after = gr.HTML(heat_strip.render(None, title="after the edit"), elem_id="ret-whatif-after")
+        with gr.Row():
+            wi_reply = gr.Textbox(label="reply to the edited prompt", lines=3)
+            wi_report = gr.Textbox(label="its parse report", lines=3)
     with gr.Row():
         export_b = gr.Button("Export trace (JSON)")
         export_f = gr.File(label="trace")
@@ -141,12 +217,21 @@ def build(ctx: UIContext) -> None:
         [state, plan_text, exclude, pin, ablation],
         [state, ranking, coverage],
         api_name="retrieve",
-    )
+    ).then(after_rank, state, [rank_status, ranking, coverage, prompt_text, diff, reply, heat])
     prompt_b.click(
         ui_handler(lambda s: prompt(ctx, s)),
         state,
         [state, prompt_text, tokens, diff],
         api_name="build_prompt",
+    ).then(ui_handler(whatif_start), state, [wi_drop, wi_system, wi_user])
+    llm_b.click(
+        ui_handler(lambda s: ask(ctx, s)), state, [state, reply, report, actions], api_name="run_llm"
+    ).then(show_strip, state, heat)
+    wi_drop.input(ui_handler(whatif_drop), [state, wi_drop], wi_user)
+    wi_b.click(
+        ui_handler(lambda s, sy, u: whatif_run(ctx, s, sy, u)),
+        [state, wi_system, wi_user],
+        [state, wi_reply, wi_report, wi_before, wi_after, wi_summary],
+        api_name="what_if",
     )
-    llm_b.click(ui_handler(lambda s: ask(ctx, s)), state, [state, reply, report, actions], api_name="run_llm")
     export_b.click(ui_handler(lambda s: export(ctx, s)), state, export_f)

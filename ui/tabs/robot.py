@@ -22,6 +22,7 @@ def build(ctx: UIContext) -> None:
         dry = gr.Checkbox(True, label="dry run: log commands, send nothing")
         connect_b = gr.Button("Connect", elem_id="xarm-connect")
     status = gr.Markdown("not connected", elem_id="xarm-status")
+    events = gr.Markdown("", elem_id="xarm-events", label="recent events")
     actions = gr.Textbox(
         label="predicted actions (7-int lists, the library's codec)",
         lines=3,
@@ -45,13 +46,14 @@ def build(ctx: UIContext) -> None:
 
     def _connect(s, ip_, dry_):
         policy_of(ctx).check_robot_ip(ip_)  # no login: only --robot-ip addresses
-        return s, wb.connect(s, ip_, dry_, ctx.auth_enabled), wb.log_rows(s), gr.Timer(active=True)
+        text = wb.connect(s, ip_, dry_, ctx.auth_enabled)
+        return s, text, wb.event_log(s), wb.log_rows(s), gr.Timer(active=True)
 
     def _preview(s, text):
         rows, poses = wb.preview(s, ctx.ws.codec, text)
-        scene = getattr(ctx.runner, "_live", None)
-        if scene is not None and scene._scene is not None:
-            scene._scene.show_waypoints(poses, prefix="/robot_preview")
+        scene = ctx.runner.live_scene() if ctx.runner is not None else None
+        if scene is not None:
+            scene.show_waypoints(poses, prefix="/robot_preview")
         return s, rows, wb.status_text(s)
 
     def _from_retrieval(r):
@@ -61,12 +63,12 @@ def build(ctx: UIContext) -> None:
 
         return json.dumps(r.parse["actions"])
 
-    connect_b.click(ui_handler(_connect), [session, ip, dry], [session, status, log, timer])
+    connect_b.click(ui_handler(_connect), [session, ip, dry], [session, status, events, log, timer])
     preview_b.click(ui_handler(_preview), [session, actions], [session, preview, status])
     arm_b.click(ui_handler(lambda s, c: wb.arm(s, c)), [session, confirm], status)
     exec_b.click(ui_handler(lambda s: wb.execute(s)), session, status)
     stop_b.click(ui_handler(lambda s: wb.stop(s)), session, status)
-    timer.tick(lambda s: (wb.status_text(s), wb.log_rows(s)), session, [status, log])
+    timer.tick(lambda s: (wb.status_text(s), wb.event_log(s), wb.log_rows(s)), session, [status, events, log])
     retrieval_state = getattr(ctx, "retrieval_state", None)
     if retrieval_state is not None:
         from_retrieval.click(ui_handler(_from_retrieval), retrieval_state, actions)
@@ -83,6 +85,7 @@ def build(ctx: UIContext) -> None:
         tasks = gr.Textbox(label="tasks (empty: all)")
         import_b = gr.Button("Import", elem_id="import-run")
     summary = gr.Textbox(label="import report", lines=6, elem_id="import-summary")
+
     def _import(src_, out_, tasks_):
         policy = policy_of(ctx)  # no login: only folders under the library or a --data-root
         policy.check_path(src_, "RLBench folder")

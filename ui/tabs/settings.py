@@ -3,7 +3,8 @@
 import gradio as gr
 
 from dr_core.config import RetrievalConfig
-from dr_core.workspace import PLANNERS, BackendConfig
+from dr_core.methods import PLANNERS, llm_settings
+from dr_core.workspace import BackendConfig
 from ui.access import policy_of
 from ui.context import UIContext
 from ui.errors import ui_handler
@@ -13,18 +14,40 @@ RUNTIMES = ["auto", "llama-cpp", "transformers"]  # the embedded model's (dr_cor
 ENCODERS = ["efficientnet-lite0", "dinov3", "dinov2", "clip", "none"]
 
 
+def check_model(llm: str, model: str) -> None:
+    """Refuse a model the chosen backend cannot load, naming what it takes: transformers a
+    model folder or a cached hub id, llama-cpp a .gguf file."""
+    from pathlib import Path
+
+    from dr_core.llm.exceptions import LLMConfigError
+    from dr_core.llm.registry import canonical_backend
+
+    backend, text = canonical_backend(llm), (model or "").strip()
+    path = Path(text).expanduser()
+    if backend == "transformers" and text.lower().endswith(".gguf"):
+        raise LLMConfigError(
+            f"the transformers backend takes a model folder (with config.json) or a cached hub id, "
+            f"not a .gguf file ({text}); choose LLM llama-cpp for a .gguf file"
+        )
+    if backend == "llama-cpp" and text and not text.lower().endswith(".gguf"):
+        hint = "give the path of a .gguf file"
+        if path.is_dir():
+            ggufs = sorted(p.name for p in path.glob("*.gguf"))
+            hint = (
+                f"that folder holds {', '.join(ggufs)}: give one of them"
+                if ggufs
+                else "a Hugging Face model folder goes with LLM transformers"
+            )
+        raise LLMConfigError(f"the llama-cpp backend takes a .gguf file, not {text}; {hint}")
+
+
 def apply_backends(
     ctx: UIContext, llm: str, model: str, base_url: str, encoder: str, planner: str, runtime: str = "auto"
 ) -> str:
     policy_of(ctx).check_backend(model, base_url)  # no login: start-up endpoints, data-root files
+    check_model(llm, model)
     # Native runtimes (llama.cpp) answer from a worker process: a crash there ends one request.
-    spec = {"backend": llm, "isolation": "auto"}
-    if llm == "embedded":
-        spec["runtime"] = runtime
-    if model.strip():
-        spec["model"] = model.strip()
-    if base_url.strip():
-        spec["base_url"] = base_url.strip()
+    spec = llm_settings(llm, model=model, base_url=base_url, runtime=runtime, isolation="auto")
     backends = BackendConfig(llm=spec, encoder=encoder, planner=planner)
     if llm != "embedded" or encoder not in ("efficientnet-lite0", "none"):
         # Build now so a bad path or endpoint is reported here, not in the middle of a rollout.

@@ -137,12 +137,6 @@ def build_model(objects: Sequence[ObjectSpec], with_table: bool = True) -> mujoc
     return model
 
 
-def quat_angle_deg(q1: Sequence[float], q2: Sequence[float]) -> float:
-    """Angle (degrees) of the rotation taking q1 to q2 (wxyz)."""
-    d = abs(float(np.dot(np.asarray(q1, float), np.asarray(q2, float))))
-    return float(np.degrees(2 * np.arccos(min(1.0, d))))
-
-
 def mat_to_quat(mat: np.ndarray) -> np.ndarray:
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, np.asarray(mat, dtype=float).reshape(9))

@@ -1,4 +1,4 @@
-"""Write a small synthetic dataset in RLBench's on-disk format (for tests, docs and the dashboard).
+"""Write a small synthetic dataset in RLBench's on-disk format (for the tests and the docs).
 
 Each episode is a pick-and-place of a ``red_block`` (mask id 83) onto a ``green_target`` (91)
 seen by a ``front`` and an ``overhead`` camera with PyRep-style intrinsics (negative focal

@@ -1,0 +1,230 @@
+"""One method spec: the registry, its round trip, and the dashboard and ``dr eval`` building the
+same predictor for the same method."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from dr_core.exceptions import DRError
+from dr_core.methods import (
+    METHODS,
+    Method,
+    MethodError,
+    llm_settings,
+    method_names,
+    parse_method,
+)
+from dr_core.predictors import ABLATIONS, ICLPredictor, Recomposer
+
+SHIPPED = Path(__file__).resolve().parents[1] / "assets" / "library"
+TASK = "close_drawer"
+
+
+def test_the_registry_holds_the_papers_table_and_the_recomposer():
+    assert list(METHODS) == ["bs", "ddl", "cdl", "sa-icl", "recompose"]
+    assert [METHODS[a].selection for a in ABLATIONS] == ["random", "dynamic", "dual", "dual"]
+    assert METHODS["sa-icl"].description.startswith("SA-ICL")
+    assert method_names("icl") == ["bs", "ddl", "cdl", "sa-icl"]
+    assert parse_method("icl/bs") is METHODS["bs"] and parse_method("ICL") is METHODS["sa-icl"]
+    assert parse_method("recompose/ddl") == Method(predictor="recompose", ablation="ddl")
+    assert parse_method("recompose/sa-icl").name == "recompose"
+    with pytest.raises(MethodError, match="valid: bs, ddl, cdl, sa-icl, recompose"):
+        parse_method("x-icm")
+
+
+def test_a_method_round_trips_through_a_dict():
+    m = Method(
+        predictor="recompose",
+        ablation="ddl",
+        planner="expert",
+        llm={"backend": "openai", "model": "qwen", "base_url": "http://127.0.0.1:8000/v1"},
+        encoder="none",
+        retrieval={"k_sim": 5, "k_cov": 1},
+        prompt_style="xicm",
+        rotation_rounding="round",
+        value="5",
+    )
+    d = m.to_dict()
+    assert Method.from_dict(d) == m and d["name"] == "recompose/ddl"
+    d["llm"]["model"] = "other"  # the dict is a copy
+    assert m.llm["model"] == "qwen"
+
+
+@pytest.mark.parametrize(
+    ("bad", "match"),
+    [
+        ({"predictor": "vla"}, "unknown predictor 'vla'; valid: icl, recompose"),
+        ({"ablation": "all"}, "unknown ablation 'all'; valid: bs, ddl, cdl, sa-icl"),
+        ({"planner": "oracle"}, "unknown planner 'oracle'; valid: llm, expert"),
+        ({"prompt_style": "chat"}, "valid: skill_augmented, xicm"),
+        ({"rotation_rounding": "ceil"}, "valid: floor, round"),
+        ({"retrieval": {"k": 3}}, "unknown retrieval settings \\['k'\\]; valid: alpha, lam"),
+        ({"retrieval": {"k_sim": -1}}, "k_sim must be an integer >= 0"),
+        ({"encoder": ""}, "encoder must be a name"),
+        ({"llm": {"backend": "gpt"}}, "unknown LLM backend 'gpt'"),
+        ({"colour": "red"}, "unknown method settings \\['colour'\\]; valid: name, predictor"),
+    ],
+)
+def test_from_dict_names_what_is_valid(bad, match):
+    with pytest.raises(DRError, match=match):
+        Method.from_dict({**METHODS["sa-icl"].to_dict(), **bad})
+
+
+def test_from_dict_refuses_a_non_mapping():
+    with pytest.raises(MethodError, match="a mapping"):
+        Method.from_dict(["sa-icl"])  # type: ignore[arg-type]
+
+
+def test_llm_settings_are_assembled_once():
+    assert llm_settings("embedded") == {"backend": "embedded", "runtime": "auto"}
+    assert llm_settings("smollm2", runtime="llama-cpp", isolation="auto") == {
+        "backend": "embedded",
+        "isolation": "auto",
+        "runtime": "llama-cpp",
+    }
+    spec = llm_settings("openai", model=" qwen ", base_url="http://h:1/v1", record_path="r.jsonl")
+    assert spec == {
+        "backend": "openai",
+        "model": "qwen",
+        "base_url": "http://h:1/v1",
+        "record_path": "r.jsonl",
+        "record_mode": "auto",
+    }
+    with pytest.raises(DRError, match="unknown LLM backend"):
+        llm_settings("gpt-9")
+
+
+# -- the dashboard and dr eval build the same predictor --------------------------------------------
+class _NoLLM:
+    """Never asked: the episode runner is replaced before any decision."""
+
+    name, model = "none", "none"
+
+    def complete(self, *a: Any, **k: Any) -> Any:
+        raise AssertionError("no decision should be made")
+
+
+def _behaviour(p: Any) -> tuple[Any, ...]:
+    """What decides a predictor's behaviour (its name aside: a grid names its columns)."""
+    planner = type(p.planner).__name__ if p.planner is not None else None
+    if isinstance(p, ICLPredictor):
+        return (ICLPredictor, p.config, planner, p.library.codec.rotation_rounding)
+    assert isinstance(p, Recomposer)
+    return (Recomposer, p.retrieval, p.selection, p.random_seed, planner, p.library.codec.rotation_rounding)
+
+
+class _Captured(Exception):
+    pass
+
+
+def _capture(into: list[Any]):
+    def fake_run_episode(env: Any, predictor: Any, **kw: Any) -> Any:
+        into.append(predictor)
+        raise _Captured
+
+    return fake_run_episode
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory):
+    if not (SHIPPED / "library.db").exists():
+        pytest.skip("no shipped library")
+    pytest.importorskip("mujoco")
+    from dr_core.data.paths import copy_library
+
+    return copy_library(SHIPPED, tmp_path_factory.mktemp("lib") / "library")
+
+
+def _dashboard(library: Path, name: str, monkeypatch) -> list[Any]:
+    """What the Rollout tab (and, for ICL methods, the Retrieval tab) runs for ``name``."""
+    import dr_core.workbench.rollout as rollout_wb
+    from dr_core.workbench import retrieval as retrieval_wb
+    from dr_core.workspace import BackendConfig, Workspace
+
+    ws = Workspace(library, backends=BackendConfig(encoder="none", planner="expert"))
+    ws.use_llm(_NoLLM())
+    built: list[Any] = []
+    try:
+        monkeypatch.setattr(rollout_wb, "run_episode", _capture(built))
+        job = rollout_wb.RolloutRunner(ws).start(TASK, 0, name, max_steps=1)
+        job.thread.join(timeout=60)
+        assert len(built) == 1, job.error
+        if parse_method(name).predictor == "icl":
+            s = retrieval_wb.RetrievalSession(ablation=name)
+            retrieval_wb.load_scene(ws, s, TASK, 0, None)
+            built.append(retrieval_wb._predictor(ws, s))
+    finally:
+        ws.close()
+    return built
+
+
+def _evaluation(library: Path, name: str, tmp_path: Path, monkeypatch) -> Any:
+    """What ``dr eval`` runs for ``name``: its grid method, through the episode worker."""
+    import dr_core.evaluation.runner as runner
+    import dr_core.rollout
+    from dr_core.evaluation import EpisodeWorker, EvalConfig, make_grid
+
+    m = parse_method(name)
+    config = EvalConfig(
+        library=str(library),
+        tasks=(TASK,),
+        seeds=1,
+        episodes=1,
+        predictor=m.predictor,
+        planner="expert",
+        grid="components",
+        grid_values=(m.ablation,),
+        encoder="none",
+        oracle_row=False,
+    )
+    (method,) = make_grid(config)
+    built: list[Any] = []
+    # The worker imports run_episode inside EpisodeWorker.run: replace it at its source.
+    monkeypatch.setattr(dr_core.rollout, "run_episode", _capture(built))
+    worker = EpisodeWorker(config, tmp_path / f"run-{name}", llm=_NoLLM())
+    try:
+        row = worker.run(runner.WorkUnit(method=method.name, task=TASK, episode=0, seed=0))
+    finally:
+        worker.close()
+    assert "_Captured" in row.reason, row.reason
+    return built[0]
+
+
+# Every registry entry, and the recomposer on the random draw (once run as the full method).
+@pytest.mark.parametrize("name", [*METHODS, "recompose/bs"])
+def test_the_dashboard_and_dr_eval_build_the_same_predictor(name, library, tmp_path, monkeypatch):
+    evaluated = _evaluation(library, name, tmp_path, monkeypatch)
+    for shown in _dashboard(library, name, monkeypatch):
+        assert _behaviour(shown) == _behaviour(evaluated)
+    expected = parse_method(name)
+    assert _behaviour(evaluated)[0] is (ICLPredictor if expected.predictor == "icl" else Recomposer)
+    if expected.predictor == "recompose":
+        assert evaluated.selection == expected.selection
+    else:
+        a = ABLATIONS[expected.ablation]
+        assert (evaluated.config.selection, evaluated.config.skills) == (a.selection, a.skills)
+
+
+def test_a_method_with_other_settings_changes_the_built_predictor(library):
+    """The factory honours every setting: not only the ablation but retrieval and rounding."""
+    from dr_core.methods import build_planner, build_predictor, method_view
+    from dr_core.workspace import BackendConfig, Workspace
+
+    ws = Workspace(library, backends=BackendConfig(encoder="none", planner="expert"))
+    try:
+        m = replace(
+            METHODS["recompose"],
+            planner="expert",
+            encoder="none",
+            retrieval={"k_sim": 4},
+            rotation_rounding="round",
+        )
+        view = method_view(m, ws)
+        p = build_predictor(m, view, build_planner(m, view, task=TASK, seed=0), seed=1)
+        assert (p.retrieval.k_sim, p.random_seed, p.library.codec.rotation_rounding) == (4, 43, "round")
+    finally:
+        ws.close()
