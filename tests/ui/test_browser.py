@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -20,13 +19,21 @@ import pytest
 pytest.importorskip("gradio")
 pytest.importorskip("mujoco")
 webdriver = pytest.importorskip("selenium.webdriver")
-from selenium.webdriver.chrome.service import Service  # noqa: E402
 from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.support import expected_conditions as EC  # noqa: E402
 from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
+from tests.ui.browser_kit import (  # noqa: E402
+    CHROMEDRIVER,
+    CHROMIUM,
+    chromium,
+    free_port,
+    open_tab,
+    shot,
+    text_of,
+    wait_http,
+)
+
 ROOT = Path(__file__).resolve().parents[2]
 
 pytestmark = [
@@ -37,25 +44,6 @@ pytestmark = [
     ),
     pytest.mark.slow,  # a headless browser per module, and pages that load the models
 ]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_http(url: str, timeout: float) -> None:
-    import urllib.request
-
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        try:
-            urllib.request.urlopen(url, timeout=2)
-            return
-        except OSError:
-            time.sleep(0.5)
-    raise TimeoutError(f"{url} did not answer within {timeout} s")
 
 
 def copy_library(dst: Path) -> Path:
@@ -110,45 +98,9 @@ def server(tmp_path_factory):
 
 @pytest.fixture
 def browser(tmp_path):
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = CHROMIUM
-    for a in [
-        "--headless=new",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--no-first-run",
-        "--window-size=1400,1800",
-        f"--user-data-dir={tmp_path / 'chrome'}",
-    ]:
-        opts.add_argument(a)
-    d = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
-    d.implicitly_wait(0)
+    d = chromium(tmp_path / "chrome")
     yield d
     d.quit()
-
-
-def shot(d, tmp_path: Path, name: str) -> None:
-    d.save_screenshot(str(tmp_path / f"{name}.png"))
-    out = os.environ.get("DR_SCREENSHOT_DIR")
-    if out:
-        Path(out).mkdir(parents=True, exist_ok=True)
-        d.save_screenshot(str(Path(out) / f"{name}.png"))
-
-
-def text_of(d, css: str) -> str:
-    els = d.find_elements(By.CSS_SELECTOR, css)
-    return els[0].text if els else ""
-
-
-def open_tab(d, name: str) -> None:
-    for b in d.find_elements(By.CSS_SELECTOR, "button[role=tab]"):
-        if b.text.strip() == name:
-            b.click()
-            return
-    raise AssertionError(f"no tab {name!r}")
 
 
 def test_label_edit_persists_and_rollout_runs(server, browser, tmp_path):

@@ -26,21 +26,12 @@ pytest.importorskip("gradio")
 pytest.importorskip("mujoco")
 viser = pytest.importorskip("viser")
 webdriver = pytest.importorskip("selenium.webdriver")
-from selenium.webdriver.chrome.service import Service  # noqa: E402
 from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
+from tests.ui.browser_kit import CHROMEDRIVER, CHROMIUM, chromium, free_port, open_tab, text_of  # noqa: E402
+
 _here = Path(__file__).resolve().parent
-_spec = importlib.util.spec_from_file_location("_browser_helpers", _here / "test_browser.py")
-_b = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_b)  # the helpers of the dashboard's browser test (not its tests)
-CHROMIUM, CHROMEDRIVER, text_of, open_tab, free_port = (
-    _b.CHROMIUM,
-    _b.CHROMEDRIVER,
-    _b.text_of,
-    _b.open_tab,
-    _b.free_port,
-)
 _c = importlib.util.spec_from_file_location("_ui_conftest", _here / "conftest.py")
 _conf = importlib.util.module_from_spec(_c)
 _c.loader.exec_module(_conf)
@@ -119,22 +110,7 @@ def app(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def browser(tmp_path_factory):
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = CHROMIUM
-    for a in [
-        "--headless=new",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--no-first-run",
-        "--window-size=1400,1400",
-        f"--user-data-dir={tmp_path_factory.mktemp('chrome')}",
-    ]:
-        opts.add_argument(a)
-    d = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
-    d.implicitly_wait(0)
+    d = chromium(tmp_path_factory.mktemp("chrome"), window="1400,1400")
     yield d
     d.quit()
 
