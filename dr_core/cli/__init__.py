@@ -19,6 +19,7 @@ _SUBCOMMANDS = [
     "dr_core.cli.import_rlbench",
     "dr_core.cli.retrieve",
     "dr_core.cli.rollout",
+    "dr_core.cli.train_embedded",
 ]
 
 

@@ -1,0 +1,68 @@
+"""``dr train-embedded``: meta-train the embedded model for in-context recomposition (issue 16).
+
+    dr train-embedded --steps 200 --out runs/train-embedded
+
+Trains LoRA adapters of SmolLM2-135M on leave-one-task-out episodes of the library's seen tasks
+(see :mod:`dr_core.training`) on CPU, and writes ``lora.npz`` and ``train.json`` (recipe, seed,
+steps, time, validation curve). The tuned adapters are not yet served by the embedded backend.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train-embedded", help="meta-train the embedded LLM (LoRA) on seen-task episodes")
+    p.add_argument(
+        "--library", type=Path, default=None, help="library of seen tasks (default: the shipped one)"
+    )
+    p.add_argument("--out", type=Path, default=Path("runs/train-embedded"))
+    p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--lr", type=float, default=2e-4)
+    p.add_argument("--rank", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--k-sim", type=int, default=3)
+    p.add_argument("--k-cov", type=int, default=1)
+    p.add_argument("--max-tokens", type=int, default=1536)
+    p.add_argument("--eval-every", type=int, default=25)
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument(
+        "--validation-tasks",
+        default="turn_tap",
+        help="comma-separated seen tasks held out (never in a training prompt) for the validation curve",
+    )
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dr_core.data.paths import shipped_library_path
+    from dr_core.data.store import load_library
+    from dr_core.training.recipe import TrainingRecipe
+    from dr_core.training.train import TrainConfig, train_embedded
+
+    recipe = TrainingRecipe(
+        k_sim=args.k_sim,
+        k_cov=args.k_cov,
+        seed=args.seed,
+        validation_tasks=tuple(t.strip() for t in args.validation_tasks.split(",") if t.strip()),
+    )
+    config = TrainConfig(
+        steps=args.steps,
+        lr=args.lr,
+        rank=args.rank,
+        max_tokens=args.max_tokens,
+        eval_every=args.eval_every,
+        threads=args.threads,
+        recipe=recipe,
+    )
+    demos = list(load_library(args.library or shipped_library_path()).demos)
+    result = train_embedded(demos, config, args.out)
+    print(
+        f"{result.train_episodes} train / {result.validation_episodes} validation episodes "
+        f"({result.skipped_long} longer than {args.max_tokens} tokens skipped), {config.steps} steps in "
+        f"{result.seconds:.0f} s; validation loss {result.curve[0][1]:.3f} -> {result.curve[-1][1]:.3f}; "
+        f"adapters in {result.out_dir / 'lora.npz'}"
+    )
+    return 0
