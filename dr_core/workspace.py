@@ -103,15 +103,8 @@ class Workspace:
         unseen), or none where the registry does not know it (an RLBench task: the planner then
         works from the observation's objects alone). Never the library's metadata, which knows
         only the seen tasks."""
-        if not task:
-            return ()
-        from dr_core.envs import task_info
-        from dr_core.envs.exceptions import UnknownTaskError
-
-        try:
-            return tuple(task_info(task).movable_objects)
-        except UnknownTaskError:
-            return ()
+        rule = self.grasp_rule(task)
+        return rule.graspable if rule is not None else ()
 
     def grasp_rule(self, task: str | None) -> Any:
         """The registry's scene of ``task`` and what can be grasped in it (a

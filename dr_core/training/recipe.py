@@ -69,15 +69,12 @@ class TrainingEpisode:
     split: str  # "train" or "validation"
 
 
-def _split_of(task: str) -> str:
-    from dr_core.envs import task_info
-    from dr_core.envs.exceptions import UnknownTaskError
+def _unseen_tasks() -> frozenset[str]:
+    """Unseen in our registry or in AGNOSTOS (an imported RLBench library uses its names)."""
+    from dr_core.envs import task_names
+    from dr_core.envs.agnostos import agnostos_tasks
 
-    try:
-        return task_info(task).split
-    except UnknownTaskError:
-        # An imported library's own task (no registry entry) is seen by construction: it has demos.
-        return "seen"
+    return frozenset(task_names("unseen")) | frozenset(agnostos_tasks("unseen"))
 
 
 def leave_one_task_out(demos: Sequence[Any]) -> list[Any]:
@@ -85,7 +82,7 @@ def leave_one_task_out(demos: Sequence[Any]) -> list[Any]:
 
     Raises :class:`RecipeError` naming the unseen tasks found (their demos must not reach
     training or model selection)."""
-    unseen = sorted({d.task for d in demos if _split_of(d.task) != "seen"})
+    unseen = sorted({d.task for d in demos} & _unseen_tasks())
     if unseen:
         raise RecipeError(
             f"the library holds demos of unseen task(s) {', '.join(unseen)}; train only on a library "
