@@ -105,8 +105,8 @@ def train_embedded(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    episodes = list(training_episodes(demos, config.recipe))  # a bad recipe fails before the model loads
     model, tok = base if base is not None else _load_base()
-    episodes = list(training_episodes(demos, config.recipe))
     encoded = [(e, *encode(tok, e)) for e in episodes]
     keep = [x for x in encoded if len(x[1]) <= config.max_tokens]
     train = [x for x in keep if x[0].split == "train"]
