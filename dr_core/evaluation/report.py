@@ -8,6 +8,9 @@ its tasks, then the mean and std over seeds, as AGNOSTOS reports them. Values ar
 from __future__ import annotations
 
 import json
+import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -333,6 +336,22 @@ def _extras_markdown(report: dict[str, Any], tasks: list[str]) -> list[str]:
     return out
 
 
+@contextmanager
+def quiet_image_export() -> Iterator[None]:
+    """Silence kaleido's browser pipe while a PNG is written: choreographer logs a full traceback
+    for a malformed message from Chromium that it then ignores (the image is still written), and
+    a user running ``dr eval report`` should not see a traceback for it."""
+    loggers = [logging.getLogger(n) for n in ("choreographer", "kaleido", "logistro")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels, strict=True):
+            lg.setLevel(level)
+
+
 def write_figures(report: dict[str, Any], out_dir: Path) -> dict[str, Any]:
     """Per-task bars per method and the ablation curve, as HTML (offline: plotly.js is written
     once beside them); PNG too where plotly's image export (kaleido) works."""
@@ -379,7 +398,8 @@ def write_figures(report: dict[str, Any], out_dir: Path) -> dict[str, Any]:
         fig.write_html(path, include_plotlyjs="directory")
         written["html"].append(str(path))
         try:
-            fig.write_image(out_dir / f"{name}.png")
+            with quiet_image_export():
+                fig.write_image(out_dir / f"{name}.png")
             written["png"].append(str(out_dir / f"{name}.png"))
         except Exception as e:  # noqa: BLE001 - kaleido missing or unable to start a browser
             why = " ".join(str(e).split())[:100]  # plotly's message spans lines

@@ -93,3 +93,21 @@ def test_reference_numbers_agree_with_the_published_averages():
     assert reference_grid("coverage")["3"] == (32.5, 18.5, 26.4)
     with pytest.raises(Exception, match="no published numbers for grid 'x'; valid: components"):
         reference_grid("x")
+
+
+def test_png_export_does_not_print_kaleidos_ignored_pipe_errors(caplog):
+    """choreographer logs a traceback for a Chromium message it then ignores; not for our users."""
+    import logging
+
+    from dr_core.evaluation.report import quiet_image_export
+
+    pipe = logging.getLogger("choreographer.channels.pipe")
+    caplog.set_level(logging.DEBUG)
+    with quiet_image_export():
+        try:
+            raise ValueError("bad json")
+        except ValueError:
+            pipe.exception("JSONError decoding message. Ignoring")
+    assert not [r for r in caplog.records if r.name.startswith("choreographer")]
+    pipe.error("after the export")  # levels are restored afterwards
+    assert [r.message for r in caplog.records if r.name.startswith("choreographer")] == ["after the export"]
