@@ -45,7 +45,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="the embedded model's runtime (auto: llama.cpp when installed, else transformers); "
         "llama.cpp runs in a worker process, so a native crash cannot stop the dashboard",
     )
-    p.add_argument("--llm-model", default=None)
+    p.add_argument(
+        "--llm-model",
+        default=None,
+        help="the LLM's model; embedded: tuned (default), untuned, or a dr train-embedded --out folder",
+    )
     p.add_argument("--llm-base-url", default=None)
     p.add_argument("--encoder", default="efficientnet-lite0")
     p.add_argument(

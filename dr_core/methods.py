@@ -252,12 +252,40 @@ def build_planner(
     from dr_core.planning import PlanningAgent
 
     return PlanningAgent(
-        ws.llm(),
+        ws.planner_llm(),
         codec=ws.codec,
         movable_objects=ws.movable_objects(task),
         examples=ws.plan_examples(),
         grasp_rule=ws.grasp_rule(task),
     )
+
+
+# The embedded SmolLM2 (135M, CPU) reads a compact prompt: the relative style (positions as
+# offsets from each skill's object, prompting/relative.py), which its adapters are trained on
+# (dr train-embedded); and, at the paper's 17 + 3 demos (~5k tokens, ~30 s a decision on 2
+# cores, more than it can use), 3 + 1 demos (~1k tokens, ~10 s). A method that names a prompt
+# style keeps it; one with other k_sim / k_cov keeps those.
+EMBEDDED_PROFILE = {"prompt_style": "relative", "k_sim": 3, "k_cov": 1}
+
+
+def embedded_profile(method: Method, retrieval: RetrievalConfig) -> tuple[str | None, RetrievalConfig]:
+    """The prompt style and retrieval ``method`` runs with: :data:`EMBEDDED_PROFILE` where it
+    applies (the ICL predictor on the embedded model), else its own."""
+    from dr_core.llm.registry import canonical_backend
+
+    style = method.prompt_style
+    if (
+        method.predictor != "icl"
+        or canonical_backend(str(method.llm.get("backend", "embedded"))) != "embedded"
+    ):
+        return style, retrieval
+    p, paper = EMBEDDED_PROFILE, RetrievalConfig()
+    if (retrieval.k_sim, retrieval.k_cov) == (paper.k_sim, paper.k_cov):
+        retrieval = replace(retrieval, k_sim=p["k_sim"], k_cov=p["k_cov"])
+    if style is None and ABLATIONS[method.ablation].skills:
+        # The arms without skills (bs, ddl, cdl) keep X-ICM's prompt: no skill to be relative to.
+        style = p["prompt_style"]
+    return style, retrieval
 
 
 def build_predictor(method: Method, ws: Workspace, planner: Planner | None, *, seed: int = 0) -> Predictor:
@@ -271,9 +299,8 @@ def build_predictor(method: Method, ws: Workspace, planner: Planner | None, *, s
     retrieval = method.retrieval_config(ws.config.retrieval)
     random_seed = RANDOM_SEED_BASE + seed
     if method.predictor == "icl":
-        base = ICLConfig(
-            retrieval=retrieval, random_seed=random_seed, sampling_seed=seed, prompt_style=method.prompt_style
-        )
+        style, retrieval = embedded_profile(method, retrieval)
+        base = ICLConfig(retrieval=retrieval, random_seed=random_seed, sampling_seed=seed, prompt_style=style)
         cfg = ablation_config(method.ablation, base)
         # The random baseline (X-ICM's) has no planner: its demos and prompt ignore a plan.
         used = None if cfg.selection == "random" else planner

@@ -195,10 +195,45 @@ class Workspace:
 
     def use_llm(self, client: Any) -> None:
         """Use an already built LLM client (any object with ``complete``) for this view's LLM
-        settings, e.g. a recorded-reply client in tests or a custom backend."""
+        settings, e.g. a recorded-reply client in tests or a custom backend. The planner then
+        uses it too."""
         key = json.dumps(dict(self.backends.llm), sort_keys=True, default=str)
         with self._lock:
             self._shared["llms"][key] = client
+            self._shared.setdefault("given_llms", set()).add(key)
+
+    def planner_spec(self) -> dict[str, Any]:
+        """The planning agent's LLM settings: this view's, except that the embedded model plans
+        untuned, since its adapters (``dr train-embedded``) are trained on action replies, not
+        on plans."""
+        from dr_core.llm.registry import canonical_backend
+
+        spec = dict(self.backends.llm)
+        if canonical_backend(str(spec.get("backend", "embedded"))) == "embedded":
+            spec["model"] = "untuned"
+        return spec
+
+    def use_planner_llm(self, client: Any) -> None:
+        """Like :meth:`use_llm`, for the planning agent's LLM (:meth:`planner_spec`)."""
+        key = json.dumps(self.planner_spec(), sort_keys=True, default=str)
+        with self._lock:
+            self._shared["llms"][key] = client
+            self._shared.setdefault("given_planner_llms", set()).add(key)
+
+    def planner_llm(self) -> Any:
+        """The planning agent's LLM (:meth:`planner_spec`). A client given with :meth:`use_llm`
+        serves the planner too, unless one was given with :meth:`use_planner_llm`."""
+        spec = self.planner_spec()
+        own = json.dumps(dict(self.backends.llm), sort_keys=True, default=str)
+        key = json.dumps(spec, sort_keys=True, default=str)
+        given, given_planner = self._shared.get("given_llms", ()), self._shared.get("given_planner_llms", ())
+        if key == own or (own in given and key not in given_planner):
+            return self.llm()
+        if key in given_planner:
+            return self._shared["llms"][key]
+        from dataclasses import replace
+
+        return self.derive(backends=replace(self.backends, llm=spec)).llm()
 
     def expert_plan(
         self, task: str, seed: int | None = None, variation: int | None = None

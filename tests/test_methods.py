@@ -181,7 +181,8 @@ def _evaluation(library: Path, name: str, tmp_path: Path, monkeypatch) -> Any:
         encoder="none",
         oracle_row=False,
     )
-    (method,) = make_grid(config)
+    # (With the tuned embedded model the sa-icl grid also holds its untuned row.)
+    method = next(g for g in make_grid(config) if g.value == m.ablation and "untuned" not in g.name)
     built: list[Any] = []
     # The worker imports run_episode inside EpisodeWorker.run: replace it at its source.
     monkeypatch.setattr(dr_core.rollout, "run_episode", _capture(built))
@@ -228,3 +229,21 @@ def test_a_method_with_other_settings_changes_the_built_predictor(library):
         assert (p.retrieval.k_sim, p.random_seed, p.library.codec.rotation_rounding) == (4, 43, "round")
     finally:
         ws.close()
+
+
+def test_the_embedded_model_reads_its_compact_profile():
+    from dr_core.config import RetrievalConfig
+    from dr_core.methods import EMBEDDED_PROFILE, embedded_profile
+
+    paper = RetrievalConfig()
+    style, r = embedded_profile(METHODS["sa-icl"], paper)
+    assert (style, r.k_sim, r.k_cov) == ("relative", EMBEDDED_PROFILE["k_sim"], EMBEDDED_PROFILE["k_cov"])
+    style, r = embedded_profile(METHODS["bs"], paper)  # no skills: X-ICM's prompt, the same demo count
+    assert (style, r.k_sim, r.k_cov) == (None, 3, 1)
+    own = replace(paper, k_sim=10, k_cov=2)
+    assert embedded_profile(METHODS["sa-icl"], own) == ("relative", own)  # the user's numbers stay
+    named = replace(METHODS["sa-icl"], prompt_style="skill_augmented")
+    assert embedded_profile(named, paper)[0] == "skill_augmented"
+    served = replace(METHODS["sa-icl"], llm={"backend": "openai", "model": "qwen", "base_url": "http://x/v1"})
+    assert embedded_profile(served, paper) == (None, paper)  # a real model reads the paper's prompt
+    assert embedded_profile(METHODS["recompose"], paper) == (None, paper)

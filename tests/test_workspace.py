@@ -69,3 +69,17 @@ def test_the_recomposer_honours_its_ablation(ws):
     planner = build_planner(method, view, task=task_names("unseen")[0], seed=0)
     rec = build_predictor(method, view, planner)
     assert (rec.selection, rec.name) == ("random", "recompose/bs")
+
+
+def test_the_embedded_model_plans_untuned_while_a_given_client_serves_both(ws):
+    from dataclasses import replace
+
+    view = ws.derive(backends=replace(ws.backends, llm={"backend": "embedded"}))
+    assert view.planner_spec() == {"backend": "embedded", "model": "untuned"}
+    other = ws.derive(backends=replace(ws.backends, llm={"backend": "openai", "model": "qwen"}))
+    assert other.planner_spec() == {"backend": "openai", "model": "qwen"}  # only the embedded one
+    actor, planner = object(), object()
+    view.use_llm(actor)  # a test's scripted client: the planner uses it too
+    assert view.llm() is actor and view.planner_llm() is actor
+    view.use_planner_llm(planner)  # the evaluation's own recording of the planner's model
+    assert view.llm() is actor and view.planner_llm() is planner

@@ -22,7 +22,8 @@ def add_backend_arguments(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--llm-model",
-        help="model id or local folder (transformers), .gguf file (llama-cpp), served name (openai)",
+        help="model id or local folder (transformers), .gguf file (llama-cpp), served name (openai); "
+        "embedded: tuned (default, the shipped LoRA adapter), untuned, or a dr train-embedded --out folder",
     )
     g.add_argument(
         "--llm-runtime",

@@ -4,7 +4,8 @@
 
 Trains LoRA adapters of SmolLM2-135M on leave-one-task-out episodes of the library's seen tasks
 (see :mod:`dr_core.training`) on CPU, and writes ``lora.npz`` and ``train.json`` (recipe, seed,
-steps, time, validation curve). The tuned adapters are not yet served by the embedded backend.
+steps, time, validation curve). The embedded backend serves the shipped adapters by default
+(``dr_core/llm/adapters/smollm2-dr``); ``--llm-model <out>`` serves a run's own.
 """
 
 from __future__ import annotations
@@ -25,6 +26,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--k-sim", type=int, default=3)
     p.add_argument("--k-cov", type=int, default=1)
+    p.add_argument(
+        "--style",
+        default="relative",
+        help="prompt style of the episodes (relative: the embedded model's compact prompt; "
+        "skill_augmented; xicm)",
+    )
     p.add_argument("--max-tokens", type=int, default=1536)
     p.add_argument("--eval-every", type=int, default=25)
     p.add_argument("--threads", type=int, default=None)
@@ -45,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
     recipe = TrainingRecipe(
         k_sim=args.k_sim,
         k_cov=args.k_cov,
+        style=args.style,
         seed=args.seed,
         validation_tasks=tuple(t.strip() for t in args.validation_tasks.split(",") if t.strip()),
     )
@@ -58,7 +66,15 @@ def run(args: argparse.Namespace) -> int:
         recipe=recipe,
     )
     demos = list(load_library(args.library or shipped_library_path()).demos)
-    result = train_embedded(demos, config, args.out)
+    # The command that redoes this run, every setting spelt out (the library as <library> when
+    # it is the shipped one, so the record reads the same on every machine).
+    command = (
+        f"dr train-embedded --library {args.library or '<shipped>'} --steps {args.steps} --lr {args.lr} "
+        f"--rank {args.rank} --seed {args.seed} --k-sim {args.k_sim} --k-cov {args.k_cov} "
+        f"--style {args.style} --max-tokens {args.max_tokens} --eval-every {args.eval_every} "
+        f"--validation-tasks {','.join(recipe.validation_tasks)}"
+    )
+    result = train_embedded(demos, config, args.out, command=command)
     print(
         f"{result.train_episodes} train / {result.validation_episodes} validation episodes "
         f"({result.skipped_long} longer than {args.max_tokens} tokens skipped), {config.steps} steps in "

@@ -5,7 +5,8 @@ grid           methods
 =============  ==========================================================================
 components     bs (random demos), ddl (+ dynamic library), cdl (+ coverage library),
                sa-icl (+ skill labels). The recomposer has no prompt, so its grid stops
-               at cdl: skill labels are what it recomposes, always.
+               at cdl: skill labels are what it recomposes, always. With the tuned embedded
+               model, one more row: sa-icl on the untuned model.
 demos          0, 5, 10, 15, 20 demos in the prompt (k_cov = min(3, n), k_sim = n - k_cov);
                0 is the zero-shot prompt (no demos; the recomposer then ranks nothing and
                takes pairs in library order).
@@ -55,6 +56,17 @@ def _llm_spec(text: str) -> dict[str, Any]:
     return spec
 
 
+def _serves_tuned(llm: dict[str, Any]) -> bool:
+    """Whether ``llm`` is the embedded model with a tuned adapter (the shipped one or a run's)."""
+    from dr_core.llm.embedded import resolve_model
+    from dr_core.llm.registry import canonical_backend
+
+    if canonical_backend(str(llm.get("backend", "embedded"))) != "embedded":
+        return False
+    adapter, _ = resolve_model(llm.get("model"))
+    return adapter is not None
+
+
 def make_grid(config: Any) -> list[Method]:
     """The methods of ``config.grid`` (an :class:`EvalConfig`), in the paper's order."""
     grid, kind = config.grid, config.predictor
@@ -75,12 +87,18 @@ def make_grid(config: Any) -> list[Method]:
         out = [_method(grid, kind, v, base) for v in values]
     except MethodError as e:
         raise EvalError(f"grid {grid!r}: {e}") from None
+    untuned = []
+    if grid == "components" and kind == "icl" and _serves_tuned(base["llm"]) and "sa-icl" in values:
+        # The untuned embedded model as a row of its own, beside the tuned default.
+        sa = next(m for m in out if m.ablation == "sa-icl")
+        untuned = [replace(sa, name="sa-icl (untuned)", llm={**sa.llm, "model": "untuned"})]
     if out and base["planner"] == "llm" and getattr(config, "oracle_row", False):
         if getattr(config, "env", "mujoco") == "mujoco":  # RLBench has no expert labels to plan with
             # The grid's last (fullest) method once more on the oracle plan: its own row, so
             # an LLM-planned number is never read against an oracle-planned one unawares.
             last = out[-1]
             out.append(replace(last, name=f"{last.name} (oracle plan)", planner="expert"))
+    out += untuned
     names = [m.name for m in out]
     if len(set(names)) != len(names):
         raise EvalError(f"grid values repeat: {', '.join(config.grid_values)}")

@@ -120,6 +120,7 @@ class EvalConfig:
     # (uniform, drawn per (episode, seed)) from the stored scene. 0: seeds replay one scene.
     pose_jitter_mm: float = 3.0
     oracle_row: bool = True  # with the LLM planner, also run the last method on the oracle plan
+    llm_weights: str = ""  # the embedded model's weights, e.g. "tuned (lora-1a2b3c4d)" (set at init)
 
     def __post_init__(self) -> None:
         from dr_core.evaluation.grids import GRIDS
@@ -159,6 +160,11 @@ class EvalConfig:
 
             # The two runtimes give different replies: the run's hash must say which one ran.
             object.__setattr__(self, "llm", {**self.llm, "runtime": resolve_runtime(spec.runtime)})
+            if not self.llm_weights:
+                from dr_core.llm.embedded import resolve_model
+
+                # So do tuned and untuned weights, and two trainings: the hash holds the adapter.
+                object.__setattr__(self, "llm_weights", resolve_model(spec.model)[1])
 
     @property
     def dr_config(self) -> DRConfig:

@@ -136,9 +136,23 @@ class EpisodeWorker:
                 self._memos[key] = MemoClient(self._llm if self._llm is not None else view.llm())
             inner = self._memos[key]
             path = record_path(self.run_dir, m.name, unit.task, unit.episode, unit.seed)
+            planner_spec, own_spec = view.planner_spec(), dict(backends.llm)
             llm = {**m.llm, "record_path": str(path), "record_mode": self.record_mode}
             view = view.derive(backends=replace(backends, llm=llm))
             view.use_llm(RecordingClient(inner, path, mode=self.record_mode))
+            if m.planner == "llm" and planner_spec != own_spec and self._llm is None:
+                # The planner's own model (the untuned embedded one): its own memo and replies.
+                # Keyed as a method's own model is (m.llm, without the isolation), so a row
+                # that acts with the untuned model shares these replies.
+                pkey = json.dumps({**m.llm, "model": planner_spec["model"]}, sort_keys=True, default=str)
+                if pkey not in self._memos:
+                    from dr_core.llm.memo import MemoClient
+
+                    self._memos[pkey] = MemoClient(
+                        view.derive(backends=replace(backends, llm=planner_spec)).llm()
+                    )
+                ppath = path.with_name(f"{path.stem}.planner{path.suffix}")
+                view.use_planner_llm(RecordingClient(self._memos[pkey], ppath, mode=self.record_mode))
         return view
 
     def run(self, unit: WorkUnit) -> EpisodeRow:

@@ -24,6 +24,7 @@ from dr_core.llm.constraints import (
     GrammarConstraint,
     GrammarLogitsProcessor,
     OutputConstraint,
+    SkillActionConstraint,
     SkillLabelConstraint,
     SkillPlanConstraint,
 )
@@ -50,6 +51,7 @@ from dr_core.llm.transformers_vlm import TransformersVLMClient
 __all__ = [
     "BACKENDS",
     "ActionListConstraint",
+    "SkillActionConstraint",
     "BackendUnavailableError",
     "BaseClient",
     "ChatMessage",

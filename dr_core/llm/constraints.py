@@ -244,6 +244,95 @@ class ActionListConstraint(GrammarConstraint):
         return tuple(out)
 
 
+class SkillActionConstraint(GrammarConstraint):
+    """Replies of the ``relative`` prompt style: one ``Skill: [dx, dy, dz, iroll, ipitch, iyaw,
+    gripper]`` line per plan skill, the skills given (the grammar spells them out, so the model
+    writes only the actions). dx, dy, dz are signed voxel offsets within +-bounds[0..2]; the
+    rest are bins within 0..upper. The JSON form (for servers that take only a schema) is the
+    list of the actions alone."""
+
+    name = "skill_actions"
+
+    def __init__(self, skills: Sequence[str], *, upper: Sequence[int] | None = None):
+        self.skills = tuple(str(s) for s in skills)
+        if not self.skills:
+            raise LLMConfigError("a skill-action reply needs at least one plan skill")
+        if any(("\n" in s or ":" in s) for s in self.skills):
+            raise LLMConfigError(f"skill labels cannot hold ':' or a newline: {self.skills}")
+        self.upper = tuple(int(u) for u in (upper if upper is not None else ActionCodec().upper))
+        if len(self.upper) != 7 or any(u < 0 for u in self.upper):
+            raise LLMConfigError(f"upper must be 7 non-negative ints (ActionCodec.upper), got {self.upper}")
+        self.description = (
+            f"{len(self.skills)} lines, one per plan skill in order, each 'Skill: [dx, dy, dz, iroll, "
+            f"ipitch, iyaw, gripper]' with dx, dy, dz in -{self.upper[0]}..{self.upper[0]}, angles in "
+            f"0..{self.upper[3]}, gripper 0..1, e.g. '{self.skills[0]}: [0, 0, 5, 0, 36, 18, 1]'"
+        )
+
+    def _ints(self) -> list[Node]:
+        return [seq(opt("-"), int_range(u)) for u in self.upper[:3]] + [int_range(u) for u in self.upper[3:]]
+
+    def _action(self) -> Node:
+        ints = self._ints()
+        return seq("[", ints[0], *[p for i in ints[1:] for p in (_SEP, i)], "]")
+
+    def grammar(self) -> Node:
+        lines = [seq(f"{s}: ", self._action()) for s in self.skills]
+        return seq(lines[0], *[seq("\n", line) for line in lines[1:]])
+
+    def json_schema(self) -> dict[str, Any]:
+        n = len(self.skills)
+        schema = action_list_schema(self.upper, n, n)
+        for k in range(3):
+            u = self.upper[k]
+            schema["items"]["prefixItems"][k] = {"type": "integer", "minimum": -u, "maximum": u}
+        return schema
+
+    def json_grammar(self) -> Node:
+        n = len(self.skills)
+        return json_array_form(json_tuple_form(self._ints()), n, n)
+
+    def validate(self, text: str) -> tuple[tuple[int, ...], ...]:
+        s = _strip(text)
+        if s.startswith("[["):  # the JSON form
+            try:
+                data = json.loads(s)
+            except json.JSONDecodeError as e:
+                raise ConstraintViolation(
+                    f"the reply is not a list of 7-integer lists ({e.msg}): {_short(text)}"
+                ) from None
+            lines = [f"{sk}: {json.dumps(a)}" for sk, a in zip(self.skills, data, strict=False)]
+            s = "\n".join(lines)
+        out = []
+        rows = [r for r in s.splitlines() if r.strip()]
+        if len(rows) != len(self.skills):
+            raise ConstraintViolation(
+                f"expected {len(self.skills)} skill lines, got {len(rows)}: {_short(text)}"
+            )
+        for k, (row, skill) in enumerate(zip(rows, self.skills, strict=True)):
+            head, sep, body = row.strip().partition(": ")
+            if head != skill or not sep:
+                raise ConstraintViolation(f"line {k + 1} must start with {skill + ': '!r}, got {_short(row)}")
+            try:
+                a = json.loads(body)
+            except json.JSONDecodeError:
+                raise ConstraintViolation(
+                    f"line {k + 1}: {_short(body)} is not a list of 7 integers"
+                ) from None
+            if (
+                not isinstance(a, list)
+                or len(a) != 7
+                or any(isinstance(v, bool) or not isinstance(v, int) for v in a)
+            ):
+                raise ConstraintViolation(f"line {k + 1}: {_short(body)} is not a list of 7 integers")
+            for j, (v, u) in enumerate(zip(a, self.upper, strict=True)):
+                lo = -u if j < 3 else 0
+                if not lo <= v <= u:
+                    field = ("dx", "dy", "dz")[j] if j < 3 else ACTION_FIELDS[j]
+                    raise ConstraintViolation(f"line {k + 1}: {field}={v} is out of range {lo}..{u}")
+            out.append(tuple(a))
+        return tuple(out)
+
+
 def _check_objects(objects: Collection[str]) -> tuple[str, ...]:
     objs = tuple(dict.fromkeys(objects))
     if not objs:

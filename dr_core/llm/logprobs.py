@@ -175,7 +175,9 @@ def _finite(x: Any) -> float:
 
 # -- tokens -> action integers ------------------------------------------------------------------
 
-_INT_RE = re.compile(r"\d+")
+_INT_RE = re.compile(r"-?\d+")
+# An action list: only integers, commas and spaces inside (not a skill label's ``[cup]``).
+_LIST_RE = re.compile(r"\[([-\d,\s]*)\]")
 
 
 @dataclass(frozen=True)
@@ -211,7 +213,11 @@ class ActionInteger:
 
 
 def action_integers(
-    text: str, logprobs: Sequence[TokenLogprobs], upper: Sequence[int], k: int = 5
+    text: str,
+    logprobs: Sequence[TokenLogprobs],
+    upper: Sequence[int],
+    k: int = 5,
+    lower: Sequence[int] | None = None,
 ) -> tuple[ActionInteger, ...]:
     """The integers of an action-list reply (``[[ix, iy, iz, r, p, y, g], ...]``), each with
     its tokens' probabilities aggregated.
@@ -222,17 +228,19 @@ def action_integers(
     its tokens, an alternative token ``a`` gives the number "digits before + a" with
     probability P(digits before) * p(a). A digit ``a`` before the last token starts another
     number whose rest we did not see (shown as ``"4…"``); a non-digit after a digit ends the
-    number early. The top ``k`` of these (the chosen number among them) are kept.
+    number early. The top ``k`` of these (the chosen number among them) are kept. ``lower``:
+    the fields' smallest values where they are not 0 (the relative style's signed offsets);
+    the integers of skill labels (``Move[cup_2, bin]``) are not action fields.
     """
-    start = text.find("[")
-    if start < 0:
-        return ()
+    lows = tuple(int(v) for v in lower) if lower is not None else (0,) * len(upper)
+    numbers = [m for lst in _LIST_RE.finditer(text) for m in _INT_RE.finditer(text, lst.start(1), lst.end(1))]
     out = []
-    for n, m in enumerate(_INT_RE.finditer(text, start)):
+    for n, m in enumerate(numbers):
         s, e = m.span()
         toks = [i for i, t in enumerate(logprobs) if t.offset < e and t.offset + max(len(t.token), 1) > s]
         field = n % 7
         hi = int(upper[field]) if field < len(upper) else 0
+        lo = lows[field] if field < len(lows) else 0
         out.append(
             ActionInteger(
                 action=n // 7,
@@ -241,22 +249,22 @@ def action_integers(
                 start=s,
                 end=e,
                 prob=float(math.exp(sum(logprobs[i].logprob for i in toks))) if toks else float("nan"),
-                low=0,
+                low=lo,
                 high=hi,
-                alternatives=_alternatives(text, s, e, [logprobs[i] for i in toks], hi, k),
+                alternatives=_alternatives(text, s, e, [logprobs[i] for i in toks], lo, hi, k),
                 tokens=tuple(toks),
             )
         )
     return tuple(out)
 
 
-def _inside(number: str, hi: int) -> bool:
+def _inside(number: str, lo: int, hi: int) -> bool:
     # For "4…" too: a number within 0..hi starts with 4 exactly when 4 itself is within it.
-    return number.isdigit() and int(number) <= hi
+    return re.fullmatch(r"-?\d+", number) is not None and lo <= int(number) <= hi
 
 
 def _alternatives(
-    text: str, s: int, e: int, toks: Sequence[TokenLogprobs], hi: int, k: int
+    text: str, s: int, e: int, toks: Sequence[TokenLogprobs], lo: int, hi: int, k: int
 ) -> tuple[IntegerAlternative, ...]:
     cands: dict[str, float] = {}
     before = 0.0  # log P(this number's tokens before the current one)
@@ -285,5 +293,5 @@ def _alternatives(
         before += t.logprob
     ranked = sorted(cands.items(), key=lambda kv: -kv[1])[:k]
     return tuple(
-        IntegerAlternative(text=lab, prob=p, inside=_inside(lab.rstrip("…"), hi)) for lab, p in ranked
+        IntegerAlternative(text=lab, prob=p, inside=_inside(lab.rstrip("…"), lo, hi)) for lab, p in ranked
     )

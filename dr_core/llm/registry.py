@@ -32,7 +32,9 @@ class LLMSpec:
     """Which LLM to use and how. Fields a backend does not use are ignored by it.
 
     backend: one of :data:`BACKENDS` (or an alias). model: id or local folder (transformers),
-    a ``.gguf`` file (llama-cpp), served model name (openai). runtime: the embedded model's
+    a ``.gguf`` file (llama-cpp), served model name (openai), for the embedded model "tuned"
+    (default: the shipped LoRA adapter), "untuned" or a ``dr train-embedded`` output folder /
+    ``lora.npz`` (:func:`dr_core.llm.embedded.resolve_model`). runtime: the embedded model's
     runtime (auto, llama-cpp, transformers). threads / n_ctx: llama.cpp's CPU threads (default:
     all cores, or ``DR_LLM_THREADS``) and context. record_path / record_mode: wrap the client
     in a :class:`~dr_core.llm.recording.RecordingClient`.
@@ -61,7 +63,9 @@ class LLMSpec:
         if self.isolation not in ISOLATIONS:
             raise LLMConfigError(f"unknown isolation {self.isolation!r}; valid: {', '.join(ISOLATIONS)}")
         if self.backend == "embedded":
-            from dr_core.llm.embedded import RUNTIMES
+            from dr_core.llm.embedded import RUNTIMES, check_model
+
+            check_model(self.model)  # a typo fails here, not at the first request
 
             runtime = str(self.runtime).strip().lower().replace("_", "-")
             if runtime not in RUNTIMES:
@@ -112,6 +116,7 @@ def _embedded(s: LLMSpec) -> LLMClient:
         prefix_cache=s.prefix_cache,
         threads=s.threads,
         max_attempts=s.max_attempts,
+        model=s.model,
     )
 
 

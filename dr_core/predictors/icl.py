@@ -35,6 +35,7 @@ from dr_core.prompting import (
 )
 from dr_core.prompting.observation import observation_text, scene_voxels
 from dr_core.prompting.parser import ParseResult
+from dr_core.prompting.relative import absolute_actions, parse_relative
 from dr_core.retrieval import RetrievalResult
 from dr_core.skills import SkillLabel
 
@@ -157,7 +158,7 @@ class ICLPredictor:
     def make_prompt(self, chosen: list[int], plan: list[SkillLabel], query: PredictorQuery) -> Prompt:
         """Phase 4a: the skill-augmented (or X-ICM) prompt for the chosen demos."""
         style = self.config.style
-        with_skills = style == "skill_augmented"
+        with_skills = style != "xicm"
         examples = [
             PromptExample.from_demo(self.library.demos[i], self.codec, require_skills=with_skills)
             for i in chosen
@@ -177,11 +178,21 @@ class ICLPredictor:
         from dr_core.llm.base import GenerationSettings, system_user
 
         cfg = self.config
+        relative = prompt.style == "relative"
         constraint = None
         if cfg.constrained:
-            from dr_core.llm.constraints import ActionListConstraint
+            from dr_core.llm.constraints import ActionListConstraint, SkillActionConstraint
 
-            constraint = ActionListConstraint(max_actions=cfg.max_actions, upper=self.codec.upper)
+            if relative:
+                constraint = SkillActionConstraint(prompt.plan, upper=self.codec.upper)
+            else:
+                constraint = ActionListConstraint(max_actions=cfg.max_actions, upper=self.codec.upper)
+
+        def parse(reply: str) -> ParseResult:
+            if relative:
+                return parse_relative(reply, prompt.plan, self.codec)
+            return parse_actions(reply, self.codec, cfg.max_actions)
+
         settings = GenerationSettings(
             max_new_tokens=cfg.max_new_tokens, temperature=cfg.temperature, seed=cfg.sampling_seed
         )
@@ -191,14 +202,23 @@ class ICLPredictor:
         except DRError as e:
             attempts = getattr(e, "attempts", None) or []
             reply = attempts[-1][0] if attempts else ""
-            parse = parse_actions(reply, self.codec, cfg.max_actions) if reply else None
-            return None, parse, str(e) or type(e).__name__, time.perf_counter() - t
+            return None, parse(reply) if reply else None, str(e) or type(e).__name__, time.perf_counter() - t
         return (
             completion,
-            parse_actions(completion.text, self.codec, cfg.max_actions),
+            parse(completion.text),
             "",
             time.perf_counter() - t,
         )
+
+    def place(self, prompt: Prompt, actions: tuple, query: PredictorQuery) -> tuple[tuple, tuple[str, ...]]:
+        """Phase 4c: the reply's actions as the robot executes them, and a note per step that
+        fell back or was clipped. A relative reply's positions are offsets from each plan
+        skill's reference, placed in the query's scene; other replies are absolute already."""
+        if prompt.style != "relative" or not actions:
+            return tuple(actions), ()
+        obs = query.observation
+        scene = {n: o.position for n, o in obs.objects.items()}
+        return absolute_actions(prompt.plan, actions, scene, obs.gripper_pose.position, self.codec)
 
     def predict(
         self,
@@ -230,6 +250,9 @@ class ICLPredictor:
         timings["prompt"] = time.perf_counter() - t
 
         completion, parsed, error, timings["llm"] = self.ask(prompt)
+        actions, notes = self.place(
+            prompt, parsed.actions if completion is not None and parsed else (), query
+        )
         trace = DecisionTrace(
             predictor=self.name,
             plan=tuple(str(s) for s in plan),
@@ -238,7 +261,8 @@ class ICLPredictor:
             prompt=prompt.to_dict(),
             reply=completion.text if completion is not None else (parsed.reply if parsed else ""),
             parse=parsed.to_dict() if parsed else None,
-            actions=parsed.actions if completion is not None and parsed else (),
+            actions=actions,
+            notes=notes,
             timings_s=timings,
             tokens={"prompt": completion.prompt_tokens or 0, "completion": completion.completion_tokens or 0}
             if completion is not None

@@ -21,9 +21,10 @@ from dr_core.actions import ActionCodec
 from dr_core.data.records import Demo, DiscreteAction
 from dr_core.exceptions import DRError
 from dr_core.prompting.observation import keyframe_observation_text, scene_voxels, xicm_observation
+from dr_core.prompting.relative import RelativeStep, demo_steps, step_line
 
-PromptStyle = Literal["skill_augmented", "xicm"]
-PROMPT_STYLES: tuple[str, ...] = ("skill_augmented", "xicm")
+PromptStyle = Literal["skill_augmented", "xicm", "relative"]
+PROMPT_STYLES: tuple[str, ...] = ("skill_augmented", "xicm", "relative")
 
 
 class PromptError(DRError, ValueError):
@@ -49,6 +50,19 @@ SYSTEM_SKILL_AUGMENTED = (
     "Do not write skill labels, explanations or any other text."
 )
 
+# The compact style for small models (prompting/relative.py): no observation or repeated plan in
+# a demo, positions relative to the skill's reference, one "Skill: [...]" line per action.
+SYSTEM_RELATIVE = (
+    "You control a Franka Panda robot arm with a parallel gripper. Each action is written after "
+    "its atomic skill as Skill: [dx, dy, dz, iroll, ipitch, iyaw, gripper]. dx, dy, dz are the "
+    "gripper's target in voxels of {voxel_cm:g} cm relative to the skill's reference: the second "
+    "object of a two-object skill, else its object, or the previous target when that object is "
+    "in the gripper. iroll, ipitch, iyaw are orientation bins of {step:g} degrees ({rot_range}); "
+    "gripper 1 = open, 0 = closed.\n"
+    "You are shown demonstrations from other tasks. For the new task, write one line per skill "
+    "of its plan, in order: the skill, a colon and its action. Write nothing else."
+)
+
 # X-ICM's system prompt, verbatim (github jiaming-zhou/X-ICM, crosstask_icl_agent.py).
 SYSTEM_XICM = (
     "You are a Franka Panda robot with a parallel gripper. We provide you with some demos from "
@@ -69,6 +83,7 @@ class PromptExample:
     skills: tuple[str, ...] = ()  # s_1..s_K aligned with actions (empty for the baseline)
     demo_id: str = ""
     objects: dict[str, list[int]] | None = None  # name -> voxel at o_0 (X-ICM's observation)
+    relative: tuple[RelativeStep, ...] = ()  # the pairs with object-relative positions (style relative)
 
     @property
     def plan(self) -> tuple[str, ...]:
@@ -97,6 +112,7 @@ class PromptExample:
             skills=tuple(str(s) for s in skills) if require_skills else (),
             demo_id=demo.id,
             objects=scene_voxels(demo.keyframes[0].scene, codec),
+            relative=demo_steps(demo, codec) if require_skills else (),
         )
 
 
@@ -141,6 +157,7 @@ class Prompt:
     sections: tuple[PromptSection, ...]
     style: str
     joiner: str = "\n\n"  # between the user turn's sections ("" for X-ICM's run-on string)
+    plan: tuple[str, ...] = ()  # the query's S_hat (the relative style's reply has a line per skill)
 
     @property
     def system(self) -> str:
@@ -190,7 +207,12 @@ def _xicm_objects(objects: dict[str, list[int]] | None, what: str) -> dict[str, 
     return objects
 
 
-def _render_demo(i: int, ex: PromptExample, with_skills: bool) -> str:
+def _render_demo(i: int, ex: PromptExample, with_skills: bool, style: str = "skill_augmented") -> str:
+    if style == "relative":
+        if not ex.relative:
+            raise PromptError(f"demo {ex.demo_id or i} has no relative steps; build it with its skill labels")
+        lines = "\n".join(step_line(s.skill, s.action) for s in ex.relative)
+        return f"Demonstration {i}: {ex.instruction}\n{lines}"
     if not with_skills:
         # X-ICM: f"{obs}>{actions}, " with actions as Python's repr of a list of lists.
         obs = xicm_observation(ex.instruction, _xicm_objects(ex.objects, f"demo {ex.demo_id or i}"))
@@ -210,7 +232,13 @@ def _render_demo(i: int, ex: PromptExample, with_skills: bool) -> str:
     )
 
 
-def _render_query(q: PromptQuery, with_skills: bool) -> str:
+def _render_query(q: PromptQuery, with_skills: bool, style: str = "skill_augmented") -> str:
+    if style == "relative":
+        if not q.plan:
+            raise PromptError(
+                "the relative prompt needs the query's plan: its reply has one line per plan skill"
+            )
+        return f"New task: {q.instruction}\nplan: {', '.join(q.plan)}"
     if not with_skills:
         return f"{xicm_observation(q.instruction, _xicm_objects(q.objects, 'the query'))}>"
     plan = ", ".join(q.plan) if q.plan else "(none)"
@@ -226,19 +254,26 @@ def build_prompt(
     """Render the prompt; the same inputs always give the same text."""
     if style not in PROMPT_STYLES:
         raise PromptError(f"unknown prompt style {style!r}; valid styles: {', '.join(PROMPT_STYLES)}")
-    with_skills = style == "skill_augmented"
+    with_skills = style != "xicm"
     fmt = {
         "pos_range": f"0-{codec.voxels - 1}",
         "rot_range": f"0-{codec.rot_bins - 1}",
         "step": codec.rot_step_deg,
+        "voxel_cm": round(100 * float(codec.resolution.mean()), 2),
     }
-    system = SYSTEM_SKILL_AUGMENTED.format(**fmt) if with_skills else SYSTEM_XICM
+    systems = {"skill_augmented": SYSTEM_SKILL_AUGMENTED, "relative": SYSTEM_RELATIVE}
+    system = systems[style].format(**fmt) if with_skills else SYSTEM_XICM
     sections = [PromptSection(name="system", kind="system", text=system)]
     for i, ex in enumerate(demos, start=1):
         sections.append(
             PromptSection(
-                name=f"demo {i}", kind="demo", text=_render_demo(i, ex, with_skills), demo_id=ex.demo_id
+                name=f"demo {i}",
+                kind="demo",
+                text=_render_demo(i, ex, with_skills, style),
+                demo_id=ex.demo_id,
             )
         )
-    sections.append(PromptSection(name="query", kind="query", text=_render_query(query, with_skills)))
-    return Prompt(sections=tuple(sections), style=style, joiner="\n\n" if with_skills else "")
+    sections.append(PromptSection(name="query", kind="query", text=_render_query(query, with_skills, style)))
+    return Prompt(
+        sections=tuple(sections), style=style, joiner="\n\n" if with_skills else "", plan=tuple(query.plan)
+    )

@@ -21,6 +21,7 @@ from dr_core.config import RetrievalConfig
 from dr_core.exceptions import DRError
 from dr_core.prompting.icl import PROMPT_STYLES, PromptExample, PromptQuery, build_prompt
 from dr_core.prompting.observation import keyframe_observation_text, scene_voxels
+from dr_core.prompting.relative import demo_steps, step_line
 from dr_core.retrieval import DualLibraryRetriever
 
 
@@ -34,7 +35,7 @@ class TrainingRecipe:
 
     k_sim: int = 3  # small models get short prompts: a few demos, as at their inference
     k_cov: int = 1
-    style: str = "skill_augmented"
+    style: str = "relative"  # the embedded model's compact prompt (prompting/relative.py)
     seed: int = 0
     validation_tasks: tuple[str, ...] = ()  # seen tasks held out for model selection
     retrieval: dict[str, Any] = field(default_factory=dict)  # other RetrievalConfig fields
@@ -67,6 +68,14 @@ class TrainingEpisode:
     user: str
     target: str  # the expert's discrete actions, as the model must write them
     split: str  # "train" or "validation"
+
+
+def target_reply(demo: Any, codec: ActionCodec, style: str) -> str:
+    """The expert's discrete actions as the model must write them in ``style``'s reply."""
+    if style == "relative":
+        return "\n".join(step_line(s.skill, s.action) for s in demo_steps(demo, codec))
+    actions = PromptExample.from_demo(demo, codec, require_skills=False).actions
+    return "[" + ", ".join("[" + ", ".join(str(int(v)) for v in a) + "]" for a in actions) + "]"
 
 
 def _unseen_tasks() -> frozenset[str]:
@@ -111,7 +120,7 @@ def training_episodes(
     for d in usable:
         by_task.setdefault(d.task, []).append(d.id)
     order = np.random.default_rng(recipe.seed).permutation(len(usable))
-    with_skills = recipe.style == "skill_augmented"
+    with_skills = recipe.style != "xicm"
     # Validation tasks never reach a prompt either (as demos), only their own queries do: the
     # leave-one-task-out curve measures tasks the model has never seen an action of.
     held_out = [x for t in recipe.validation_tasks for x in by_task[t]]
@@ -128,7 +137,6 @@ def training_episodes(
             objects=scene_voxels(kf.scene, codec),
         )
         prompt = build_prompt(examples, query, codec, style=recipe.style)
-        target = PromptExample.from_demo(q, codec, require_skills=False).actions
         yield TrainingEpisode(
             query_task=q.task,
             query_demo=q.id,
@@ -136,6 +144,6 @@ def training_episodes(
             demo_tasks=tuple(d.task for d in chosen),
             system=prompt.system,
             user=prompt.user,
-            target="[" + ", ".join("[" + ", ".join(str(int(v)) for v in a) + "]" for a in target) + "]",
+            target=target_reply(q, codec, recipe.style),
             split="validation" if q.task in recipe.validation_tasks else "train",
         )

@@ -94,6 +94,7 @@ def train_embedded(
     *,
     log: Callable[[str], None] = print,
     base: tuple[Any, Any] | None = None,
+    command: str = "",
 ) -> TrainResult:
     """Train adapters on ``demos`` (seen tasks only); ``base``: (model, tokenizer) to adapt in
     place instead of a fresh copy of the embedded SmolLM2."""
@@ -140,6 +141,8 @@ def train_embedded(
     seconds = time.perf_counter() - t0
     np.savez(out / "lora.npz", **lora_state(model))
     record = {
+        "command": command,  # how to redo the run (the CLI passes its own)
+        "library": {"demos": len(demos), "tasks": sorted({d.task for d in demos})},
         "recipe": config.recipe.to_dict(),
         "train": {k: v for k, v in asdict(config).items() if k != "recipe"},
         "episodes": {"train": len(train), "validation": len(val), "skipped_long": len(encoded) - len(keep)},

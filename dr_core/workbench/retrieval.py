@@ -257,7 +257,11 @@ def run_llm(ws: Any, s: RetrievalSession) -> tuple[str, str, list[list[Any]]]:
         build_prompt_view(ws, s)
     s.reply, report, parsed, s.strip = _ask(ws, s, s.prompt)  # type: ignore[arg-type]
     s.parse = parsed.to_dict() if parsed else None
-    actions = list(parsed.actions) if parsed else []
+    # What the robot would execute: a relative reply's offsets placed in this scene.
+    placed, notes = _predictor(ws, s).place(s.prompt, parsed.actions if parsed else (), _query(s))  # type: ignore[arg-type]
+    actions = list(placed)
+    if notes:
+        report = report + "\n" + "\n".join(f"  note: {n}" for n in notes)
     expert = expert_actions(ws, s)
     rows = []
     for i in range(max(len(actions), len(expert))):
@@ -311,10 +315,15 @@ def _ask(ws: Any, s: RetrievalSession, prompt: Prompt) -> tuple[str, str, Any, d
     report = parsed.summary() if parsed else "no reply"
     if error:
         report = f"LLM error: {error}\n{report}"
-    return reply, report, parsed, heat_strip(completion, reply, p.codec.upper)
+    lower = None
+    if prompt.style == "relative":  # signed offsets from each skill's reference
+        from dr_core.prompting.relative import offset_bounds
+
+        lower = [lo for lo, _ in offset_bounds(p.codec)]
+    return reply, report, parsed, heat_strip(completion, reply, p.codec.upper, lower)
 
 
-def heat_strip(completion: Any, reply: str, upper: Any) -> dict[str, Any]:
+def heat_strip(completion: Any, reply: str, upper: Any, lower: Any = None) -> dict[str, Any]:
     """JSON-ready heat strip of a reply: each action integer with its probability, its top
     alternatives (each inside or outside the field's allowed range ``0..upper``) and, where
     the grammar ran locally, how many tokens it allowed at the integer's tokens and the
@@ -330,7 +339,7 @@ def heat_strip(completion: Any, reply: str, upper: Any) -> dict[str, Any]:
     if not lp:
         out["note"] = f"the {completion.backend} backend gave no token probabilities for this reply"
         return out
-    for a in action_integers(completion.text, lp, upper, TOP_K):
+    for a in action_integers(completion.text, lp, upper, TOP_K, lower):
         toks = [lp[i] for i in a.tokens]
         counts = [t.allowed_count for t in toks if t.allowed_count is not None]
         masses = [t.allowed_mass for t in toks if t.allowed_mass is not None]
@@ -368,6 +377,23 @@ def whatif_text(s: RetrievalSession, drop: list[str] | tuple[str, ...] = ()) -> 
     return s.prompt.system, s.prompt.joiner.join(kept)
 
 
+def _edited_plan(user: str, plan: tuple[str, ...]) -> tuple[str, ...]:
+    """The plan of an edited user turn: its last ``plan:`` line when it parses (the relative
+    style's reply has one line per skill of it), else the prompt's own."""
+    from dr_core.exceptions import SkillLabelError
+    from dr_core.skills import parse_plan
+
+    lines = [ln for ln in user.splitlines() if ln.startswith("plan: ")]
+    if not lines:
+        return plan
+    try:
+        return tuple(str(x) for x in parse_plan(lines[-1][len("plan: ") :]))
+    except SkillLabelError as e:
+        raise DRError(
+            f"the edited plan line does not parse ({e}); write it as Verb[obj], Verb[obj1, obj2], ..."
+        ) from None
+
+
 def run_whatif(ws: Any, s: RetrievalSession, system: str, user: str) -> dict[str, Any]:
     """Rerun the LLM on an edited prompt; the earlier reply's strip stays beside the new one.
 
@@ -390,6 +416,7 @@ def run_whatif(ws: Any, s: RetrievalSession, system: str, user: str) -> dict[str
         ),
         style=s.prompt.style,
         joiner=s.prompt.joiner,
+        plan=_edited_plan(user, s.prompt.plan),
     )
     reply, report, parsed, strip = _ask(ws, s, edited)
     before = {(i["action"], i["field"]): i["value"] for i in (s.strip or {}).get("integers", [])}

@@ -39,7 +39,12 @@ class HashedLLM(BaseClient):
         if self.fail:
             raise AssertionError("the model was asked although every reply is recorded")
         digest = hashlib.sha256("".join(m.content for m in messages).encode()).digest()
-        return Completion(text=REPLIES[digest[0] % len(REPLIES)], model=self.model, backend=self.name)
+        text = REPLIES[digest[0] % len(REPLIES)]
+        skills = getattr(constraint, "skills", None)  # the relative style: one line per plan skill
+        if skills:
+            lines = [f"{sk}: [0, 0, {digest[i % 32] % 9}, 0, 36, 36, 1]" for i, sk in enumerate(skills)]
+            text = "\n".join(lines)
+        return Completion(text=text, model=self.model, backend=self.name)
 
 
 @pytest.fixture(scope="session")

@@ -16,8 +16,15 @@ def cfg(**kw):
 
 def test_component_grid_follows_the_paper():
     # The LLM planner's grid ends with its fullest method on the oracle plan, a row of its own.
-    assert [m.name for m in make_grid(cfg())] == ["bs", "ddl", "cdl", "sa-icl", "sa-icl (oracle plan)"]
-    assert [m.name for m in make_grid(cfg(oracle_row=False))] == ["bs", "ddl", "cdl", "sa-icl"]
+    untuned = {"backend": "embedded", "model": "untuned"}
+    paper = ["bs", "ddl", "cdl", "sa-icl"]
+    assert [m.name for m in make_grid(cfg(llm=untuned))] == [*paper, "sa-icl (oracle plan)"]
+    assert [m.name for m in make_grid(cfg(llm=untuned, oracle_row=False))] == paper
+    # The default, the tuned embedded model (shipped), adds a row for the untuned one.
+    from dr_core.llm.adapters import shipped_adapter_dir
+
+    extra = ["sa-icl (untuned)"] if shipped_adapter_dir() is not None else []
+    assert [m.name for m in make_grid(cfg(oracle_row=False))] == [*paper, *extra]
     # The recomposer has no prompt, so skill labels cannot be switched off: it stops at cdl.
     rec = make_grid(cfg(predictor="recompose", planner="expert"))
     assert [m.name for m in rec] == ["recompose/bs", "recompose/ddl", "recompose/cdl"]
@@ -122,3 +129,33 @@ def test_an_evaluation_seed_redraws_the_baseline_and_reseeds_the_llm_sampler(shi
     for m in make_grid(c):
         p = build_predictor(m, ws, planner, seed=2)
         assert (p.config.random_seed, p.config.sampling_seed) == (44, 2)
+
+
+def _adapter(folder):
+    """A one-layer adapter: enough for loading and naming (nothing is merged here)."""
+    import json
+
+    import numpy as np
+
+    folder.mkdir(parents=True)
+    p = "model.layers.0.self_attn.q_proj"
+    np.savez(
+        folder / "lora.npz",
+        **{f"{p}.lora_a": np.zeros((2, 576), np.float32), f"{p}.lora_b": np.zeros((576, 2), np.float32)},
+    )
+    (folder / "train.json").write_text(json.dumps({"train": {"rank": 2, "alpha": 4.0}}))
+    return folder
+
+
+def test_a_tuned_embedded_model_adds_an_untuned_row_and_its_weights_to_the_run_hash(tmp_path):
+    tuned = str(_adapter(tmp_path / "run"))
+    c = EvalConfig(library="lib", tasks=("close_drawer",), llm={"backend": "embedded", "model": tuned})
+    grid = make_grid(c)
+    names = [m.name for m in grid]
+    assert names == ["bs", "ddl", "cdl", "sa-icl", "sa-icl (oracle plan)", "sa-icl (untuned)"]
+    untuned = grid[-1]
+    assert untuned.llm["model"] == "untuned" and untuned.ablation == "sa-icl"
+    assert c.llm_weights.endswith(")") and "lora-" in c.llm_weights
+    u = EvalConfig(library="lib", tasks=("close_drawer",), llm={"backend": "embedded", "model": "untuned"})
+    assert "sa-icl (untuned)" not in [m.name for m in make_grid(u)]
+    assert u.llm_weights == "untuned" and u.config_hash() != c.config_hash()

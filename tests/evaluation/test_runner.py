@@ -58,6 +58,7 @@ def test_recorded_replies_reproduce_the_table(tmp_path, shipped_copy, hashed_llm
         max_steps=3,
         predictor="icl",
         grid_values=("bs", "sa-icl"),
+        llm={"backend": "embedded", "model": "untuned"},  # no extra row for the untuned model
     )
     llm = hashed_llm()
     run_evaluation(cfg, tmp_path / "a", llm=llm, progress=False)
@@ -74,7 +75,9 @@ def test_recorded_replies_reproduce_the_table(tmp_path, shipped_copy, hashed_llm
     assert ra["results"] == rb["results"] and ra["config_hash"] == rb["config_hash"]
     with RunStore.open(tmp_path / "b") as store:
         d = store.trace("sa-icl", L2_TASK, 0, 0)["decisions"][0]
-    assert d["llm"]["replayed"] is True and d["prompt"]["style"] == "skill_augmented"
+    # The embedded model's profile: the relative prompt (and 3 + 1 demos).
+    assert d["llm"]["replayed"] is True and d["prompt"]["style"] == "relative"
+    assert d["demos_in_prompt"] <= 4
 
 
 def test_a_crash_inside_an_episode_is_kept_and_retried(tmp_path, hashed_llm, recompose_config):
@@ -83,7 +86,7 @@ def test_a_crash_inside_an_episode_is_kept_and_retried(tmp_path, hashed_llm, rec
             raise RuntimeError("backend exploded")
 
     cfg = replace(recompose_config, tasks=("close_drawer",), seeds=1, episodes=1, predictor="icl",
-                  grid_values=("sa-icl",))  # fmt: skip
+                  grid_values=("sa-icl",), llm={"backend": "embedded", "model": "untuned"})  # fmt: skip
     out = run_evaluation(cfg, tmp_path, llm=Broken(), progress=False)
     assert out.harness_errors == 1
     with RunStore.open(tmp_path) as store:

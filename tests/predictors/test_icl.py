@@ -101,3 +101,31 @@ def test_ablations(library, query_obs):
         ablation_config("everything")
     with pytest.raises(PredictorError, match="needs a planner"):
         ICLPredictor(library, llm, None, ablation_config("sa-icl"))
+
+
+def test_relative_style_places_the_offsets_in_the_query_scene(library, query_obs):
+    from dr_core.actions import ActionCodec
+
+    lines = [
+        "Reach[red_block]: [0, 0, 5, 0, 36, 36, 1]",
+        "Grasp[red_block]: [0, 0, 0, 0, 36, 36, 0]",
+        "Move[red_block, plate]: [1, -2, 8, 0, 36, 36, 0]",
+        "Release[red_block]: [0, 0, -3, 0, 36, 36, 1]",
+    ]
+    llm = ScriptedLLM(["\n".join(lines)])
+    p = ICLPredictor(library, llm, FixedPlanner(PLAN), ICLConfig(prompt_style="relative"))
+    d = p.predict(query(query_obs))
+    assert d.ok, d.trace.error
+    codec = ActionCodec()
+    block = codec.voxelize([[0.2, -0.1, 0.8]])[0]
+    plate = codec.voxelize([[0.0, 0.3, 0.8]])[0]
+    assert d.actions[0][:3] == tuple(int(v) for v in block + [0, 0, 5])
+    assert d.actions[1][:3] == tuple(int(v) for v in block)
+    assert d.actions[2][:3] == tuple(int(v) for v in plate + [1, -2, 8])
+    # The held block moves with the gripper: Release is relative to the Move.
+    assert d.actions[3][:3] == (d.actions[2][0], d.actions[2][1], d.actions[2][2] - 3)
+    assert d.trace.parse["actions"][2] == [1, -2, 8, 0, 36, 36, 0]  # the reply's own numbers
+    assert d.trace.prompt["style"] == "relative"
+    system, user = llm.requests[0]
+    assert "relative to the skill's reference" in system.content
+    assert user.content.rstrip().endswith("plan: " + ", ".join(PLAN))

@@ -21,10 +21,10 @@ from dr_core.config import DRConfig
 from dr_core.data.store import LibraryMetadata, LibraryStore
 from dr_core.exceptions import DRError
 from dr_core.importers.rlbench import find_episodes, import_episode
-from tests.rlbench_fixture import write_dataset
 from dr_core.importers.rlbench_pickle import RLBenchDemo, RLBenchObservation, dumps_rlbench, safe_loads
 from dr_core.prompting import parse_actions
 from dr_core.workbench.robot import parse_actions_text
+from tests.rlbench_fixture import write_dataset
 from tests.security.conftest import make_library
 
 FUZZ = settings(

@@ -12,9 +12,9 @@ import pytest
 
 from dr_core.exceptions import DRError
 from dr_core.importers import import_rlbench
-from tests.rlbench_fixture import write_dataset, write_episode
 from dr_core.importers.rlbench_pickle import RLBenchDemo, dumps_rlbench, safe_loads
 from dr_core.importers.sandbox import SandboxLimits
+from tests.rlbench_fixture import write_dataset, write_episode
 from tests.security.payloads import BOMBS, call, glob, long, text, tup
 
 EPISODES = "stack_blocks/all_variations/episodes"

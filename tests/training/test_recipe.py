@@ -31,9 +31,24 @@ def test_a_query_never_sees_its_own_task_nor_a_validation_task(demos):
         assert 1 <= len(e.demo_ids) <= 4 and e.system and e.user.startswith("Demonstration 1")
 
 
-def test_the_target_is_the_experts_discrete_actions_in_the_reply_format(demos):
+def test_the_target_is_the_experts_relative_steps_by_default(demos):
+    from dr_core.prompting.relative import demo_steps, step_line
+
     codec = ActionCodec()
     e = next(training_episodes(demos, TrainingRecipe(seed=0), codec))
+    q = next(d for d in demos if d.id == e.query_demo)
+    assert e.target == "\n".join(step_line(s.skill, s.action) for s in demo_steps(q, codec))
+    assert e.target.splitlines()[0].startswith(str(q.skills[0]) + ": [")
+    # The reply of the relative style: the grammar the embedded model decodes with at inference.
+    from dr_core.llm.constraints import SkillActionConstraint
+
+    assert SkillActionConstraint([str(s) for s in q.skills], upper=codec.upper).complies(e.target)
+    assert "plan: " + ", ".join(str(s) for s in q.skills) in e.user
+
+
+def test_the_target_is_the_experts_discrete_actions_in_the_reply_format(demos):
+    codec = ActionCodec()
+    e = next(training_episodes(demos, TrainingRecipe(seed=0, style="skill_augmented"), codec))
     q = next(d for d in demos if d.id == e.query_demo)
     expected = [list(codec.reencode(kf.action)) for kf in q.segments]
     assert json.loads(e.target) == expected

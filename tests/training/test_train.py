@@ -61,6 +61,8 @@ def test_training_lowers_the_loss_and_records_its_recipe(tiny, tmp_path):
     record = json.loads((tmp_path / "run" / "train.json").read_text())
     assert record["recipe"]["validation_tasks"] == ["turn_tap"] and record["train"]["steps"] == 12
     assert record["curve"][0][0] == 0 and record["seconds"] > 0
+    assert record["library"]["demos"] == len(demos) and "turn_tap" in record["library"]["tasks"]
+    assert record["recipe"]["style"] == "relative"  # the embedded model's prompt, by default
     assert set(np.load(tmp_path / "run" / "lora.npz").files) == set(lora_state(tiny[0]))
 
 

@@ -54,7 +54,10 @@ class ScriptedLLM:
 def ws(library_dir):
     from dr_core.workspace import BackendConfig, Workspace
 
-    w = Workspace(library_dir, backends=BackendConfig(planner="expert", encoder="none"))
+    # The scripted client stands in for a served 7B model, which reads the paper's prompt (the
+    # embedded model reads its compact profile: test_workbench_retrieval's relative test).
+    served = {"backend": "openai", "model": "scripted", "base_url": "http://127.0.0.1:9/v1"}
+    w = Workspace(library_dir, backends=BackendConfig(planner="expert", encoder="none", llm=served))
     w.use_llm(ScriptedLLM(["[[60, 40, 30, 0, 36, 36, 1], [60, 40, 20, 0, 36, 36, 0]]"]))
     yield w
     w.close()

@@ -113,7 +113,7 @@ def _walk_through(url: str, d, tmp_path: Path) -> None:
 
     # The reply's heat strip, from the real model's token probabilities.
     click(d, "ret-llm")
-    WebDriverWait(d, 600).until(lambda drv: "allowed 0..99" in text_of(drv, "#ret-heat"))
+    WebDriverWait(d, 600).until(lambda drv: "allowed -99..99" in text_of(drv, "#ret-heat"))
     heat = text_of(d, "#ret-heat")
     assert "grammar: " in heat and "%" in heat, heat[:500]
     cells = d.find_elements(By.CSS_SELECTOR, "#ret-heat span.int")
@@ -131,8 +131,8 @@ def _walk_through(url: str, d, tmp_path: Path) -> None:
         lambda drv: 0 < len(drv.find_element(By.CSS_SELECTOR, user_box).get_attribute("value")) < len(before)
     )
     click(d, "ret-whatif-run")
-    WebDriverWait(d, 480).until(lambda drv: "allowed 0..99" in text_of(drv, "#ret-whatif-after"))
-    assert "before the edit" in text_of(d, "#ret-whatif-before") and "allowed 0..99" in text_of(
+    WebDriverWait(d, 480).until(lambda drv: "allowed -99..99" in text_of(drv, "#ret-whatif-after"))
+    assert "before the edit" in text_of(d, "#ret-whatif-before") and "allowed -99..99" in text_of(
         d, "#ret-whatif-before"
     )
     summary = text_of(d, "#ret-whatif-summary")

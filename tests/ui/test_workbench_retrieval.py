@@ -152,3 +152,25 @@ def test_heat_strip_and_what_if(ws, session):
     assert w["changed"] == [[1, "ix", 60, 61]] and session.trace()["whatif"]["reply"] == w["reply"]
     no_probs = wb.heat_strip(session.strip and None, "", (99,) * 7)
     assert "no completion" in no_probs["note"]
+
+
+def test_the_embedded_models_relative_reply_is_placed_in_the_scene(ws, session):
+    """On the embedded model the tab shows the compact prompt, the reply's offsets, and the
+    actions they make in this scene (what a rollout would execute)."""
+    from dataclasses import replace
+
+    from tests.ui.conftest import ScriptedLLM
+
+    view = ws.derive(backends=replace(ws.backends, llm={"backend": "embedded"}))
+    wb.run_planner(view, session)
+    wb.retrieve(view, session)
+    first = session.plan[0]
+    lines = [f"{sk}: [0, 0, {5 if k == 0 else 0}, 0, 36, 36, 1]" for k, sk in enumerate(session.plan)]
+    view.use_llm(ScriptedLLM(["\n".join(lines)]))
+    text, _, _ = wb.build_prompt_view(view, session)
+    assert session.prompt.style == "relative" and "Demonstration 1: " in text
+    reply, report, rows = wb.run_llm(view, session)
+    assert reply.startswith(f"{first}: [0, 0, 5") and "0 error(s)" in report
+    anchor = first.objects[-1]
+    voxel = ws.codec.voxelize([session.observation.objects[anchor].position])[0]
+    assert json.loads(rows[0][1])[:3] == [int(voxel[0]), int(voxel[1]), int(voxel[2]) + 5]

@@ -93,7 +93,10 @@ def build(ctx: UIContext) -> None:
                 "OpenAI-compatible server (vLLM)",
             )
             model = gr.Textbox(
-                b.llm.get("model") or "", label="model id, local path, .gguf file or served name"
+                b.llm.get("model") or "",
+                label="model id, local path, .gguf file or served name",
+                info="embedded: empty or tuned (the shipped LoRA adapter), untuned, or a "
+                "dr train-embedded folder",
             )
             url = gr.Textbox(
                 b.llm.get("base_url") or "", label="endpoint base URL", placeholder="http://127.0.0.1:8000/v1"
@@ -125,7 +128,13 @@ def build(ctx: UIContext) -> None:
             beta = gr.Number(r.beta, label=f"beta (IDF power, default {d.beta})")
             gamma = gr.Number(r.gamma, label=f"gamma (length penalty, default {d.gamma})")
         with gr.Row():
-            k_sim = gr.Number(r.k_sim, precision=0, label=f"k_sim (default {d.k_sim})")
+            k_sim = gr.Number(
+                r.k_sim,
+                precision=0,
+                label=f"k_sim (default {d.k_sim})",
+                info="at the paper's 17 + 3, the embedded model reads its compact profile: 3 + 1 "
+                "demos, relative actions",
+            )
             k_cov = gr.Number(r.k_cov, precision=0, label=f"k_cov (default {d.k_cov})")
             gap_only = gr.Checkbox(r.gap_only, label="coverage Score counts gap tokens only (default on)")
         hyper_b = gr.Button("Apply hyperparameters")

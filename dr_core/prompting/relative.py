@@ -1,0 +1,233 @@
+"""Object-relative actions: the ``relative`` prompt style, for small models.
+
+An absolute action ``[ix, iy, iz, ...]`` asks the model to add a demo's offset to an object's
+voxel, arithmetic a 135M model does not do. In the relative style a demo action's position is
+written as its voxel offset from the skill's *reference*, the point the LLM-free recomposer
+(:mod:`dr_core.predictors.recompose`) moves it relative to:
+
+- the anchor object (the target of a two-object skill, else its object) where it stood before
+  the segment;
+- the previous action's position when the anchor is the object in the gripper (it moves with
+  the gripper) or is not in the scene.
+
+Orientation bins and the gripper stay absolute. The model writes one ``Skill: [dx, dy, dz,
+iroll, ipitch, iyaw, gripper]`` line per plan skill, so it adapts offsets it has seen next to the
+same skill, and :func:`absolute_actions` puts the positions back in the query's scene.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from dr_core.actions import ActionCodec
+from dr_core.data.records import Demo, DiscreteAction
+from dr_core.prompting.parser import ParseIssue, ParseResult
+from dr_core.skills import SkillLabel, default_vocabulary
+from dr_core.skills.labels import as_label
+
+PREVIOUS = "previous"  # the reference of a held or missing anchor: the last action's position
+FIELDS = ("dx", "dy", "dz", "iroll", "ipitch", "iyaw", "gripper")
+
+
+@dataclass(frozen=True)
+class RelativeStep:
+    """One (skill, action) pair with the position as an offset from ``reference``."""
+
+    skill: str
+    action: tuple[int, ...]  # (dx, dy, dz, iroll, ipitch, iyaw, gripper)
+    reference: str  # the anchor object's name, or PREVIOUS
+
+
+def anchor_of(skill: SkillLabel, held: str | None) -> str | None:
+    """The object a skill's action is placed relative to, or None when that object is in the
+    gripper (the action then moves relative to the previous one)."""
+    anchor = skill.objects[-1]
+    return None if anchor == held else anchor
+
+
+def held_after(skill: SkillLabel, held: str | None) -> str | None:
+    """The object in the gripper after ``skill``: Grasp takes its object, Release lets go."""
+    vocab = default_vocabulary()
+    if skill.verb == vocab.grasp_verb:
+        return skill.objects[0]
+    if skill.verb == vocab.release_verb:
+        return None
+    return held
+
+
+def _voxel(codec: ActionCodec, position: Sequence[float]) -> np.ndarray:
+    return codec.voxelize(np.asarray(position, dtype=float)[None])[0]
+
+
+def offset_bounds(codec: ActionCodec) -> tuple[tuple[int, int], ...]:
+    """Valid range of each of the 7 relative ints: +-(V-1) voxels, then the absolute bins."""
+    v = codec.voxels - 1
+    return ((-v, v),) * 3 + tuple((0, hi) for hi in codec.upper[3:])
+
+
+def demo_steps(demo: Demo, codec: ActionCodec) -> tuple[RelativeStep, ...]:
+    """A labelled demo's segments as relative steps (every segment needs a label and an action)."""
+    steps = []
+    held: str | None = None
+    prev = _voxel(codec, demo.keyframes[0].gripper_pose.position)
+    for k, kf in enumerate(demo.keyframes[1:], start=1):
+        if kf.label is None or kf.action is None:
+            raise ValueError(f"demo {demo.id!r}: segment {k} needs a skill label and an action")
+        a = np.asarray(codec.reencode(kf.action), dtype=np.int64)
+        anchor = anchor_of(kf.label, held)
+        state = None
+        if anchor is not None:
+            state = demo.keyframes[k - 1].scene.get(anchor) or demo.keyframes[0].scene.get(anchor)
+        if state is None:
+            ref, name = prev, PREVIOUS
+        else:
+            ref, name = _voxel(codec, state.position), anchor
+        steps.append(
+            RelativeStep(
+                skill=str(kf.label),
+                action=tuple(int(v) for v in (*(a[:3] - ref), *a[3:])),
+                reference=name,
+            )
+        )
+        prev = a[:3]
+        held = held_after(kf.label, held)
+    return tuple(steps)
+
+
+def absolute_actions(
+    plan: Sequence[SkillLabel | str],
+    relative: Sequence[Sequence[int]],
+    scene: Mapping[str, Sequence[float]],
+    start_position: Sequence[float],
+    codec: ActionCodec,
+) -> tuple[tuple[DiscreteAction, ...], tuple[str, ...]]:
+    """The 7-int actions of relative ones for ``plan`` in the query scene (name -> position in
+    metres), from the gripper at ``start_position``; and a note per step that had to fall back
+    or be clipped."""
+    out: list[DiscreteAction] = []
+    notes: list[str] = []
+    held: str | None = None
+    prev = _voxel(codec, start_position)
+    hi = codec.voxels - 1
+    for j, (s, r) in enumerate(zip(plan, relative, strict=False)):
+        skill = as_label(s) if isinstance(s, str) else s
+        anchor = anchor_of(skill, held)
+        if anchor is not None and anchor not in scene:
+            notes.append(
+                f"step {j + 1} {skill}: {anchor!r} is not in the scene; moved relative to the last action"
+            )
+            anchor = None
+        ref = prev if anchor is None else _voxel(codec, scene[anchor])
+        pos = ref + np.asarray(r[:3], dtype=np.int64)
+        clipped = np.clip(pos, 0, hi)
+        if np.any(clipped != pos):
+            notes.append(f"step {j + 1} {skill}: target clipped into the workspace")
+        out.append(tuple(int(v) for v in (*clipped, *r[3:])))  # type: ignore[arg-type]
+        prev = clipped
+        held = held_after(skill, held)
+    return tuple(out), tuple(notes)
+
+
+def step_line(skill: str, action: Sequence[int]) -> str:
+    """``Grasp[cup]: [0, 0, 1, 0, 36, 18, 0]``: a demo line and a reply line alike."""
+    return f"{skill}: [{', '.join(str(int(v)) for v in action)}]"
+
+
+_LINE = re.compile(r"(?m)^[ \t]*(?P<label>[^:\n\[]+(?:\[[^\]\n]*\])?)[ \t]*:[ \t]*(?P<list>\[[^\[\]\n]*\]?)")
+
+
+def parse_relative(reply: str, plan: Sequence[SkillLabel | str], codec: ActionCodec) -> ParseResult:
+    """The relative actions of a ``Skill: [...]`` reply, one per plan skill in order, and a report
+    of every line that is not one (the same issue kinds as :func:`~dr_core.prompting.parse_actions`,
+    ``out_of_range`` naming the relative ranges)."""
+    bounds = offset_bounds(codec)
+    want = [str(s) for s in plan]
+    actions: list[DiscreteAction] = []
+    issues: list[ParseIssue] = []
+    for m in _LINE.finditer(reply):
+        span, text = (m.start(), m.end()), m.group(0).strip()
+        body = m.group("list")
+        if not body.endswith("]"):
+            issues.append(
+                ParseIssue(
+                    kind="unclosed_list",
+                    message=f"unclosed '[' (reply cut off?): {text[:60]!r}",
+                    span=span,
+                    text=text,
+                )
+            )
+            continue
+        label = m.group("label").strip()
+        k = len(actions)
+        if k < len(want) and label != want[k]:
+            issues.append(
+                ParseIssue(
+                    kind="skill_label",
+                    message=f"line {k + 1} is for {label!r}; the plan's skill {k + 1} is {want[k]!r}",
+                    span=span,
+                    text=text,
+                )
+            )
+        items = [x.strip() for x in body[1:-1].split(",")] if body[1:-1].strip() else []
+        if len(items) != 7:
+            issues.append(
+                ParseIssue(
+                    kind="wrong_arity",
+                    message=f"{text[:60]!r} has {len(items)} value(s); an action has 7 [{', '.join(FIELDS)}]",
+                    span=span,
+                    text=text,
+                )
+            )
+            continue
+        if not all(re.fullmatch(r"[+-]?\d{1,9}", x) for x in items):
+            issues.append(
+                ParseIssue(
+                    kind="not_integer",
+                    message=f"{text[:60]!r}: every value must be an integer",
+                    span=span,
+                    text=text,
+                )
+            )
+            continue
+        values = [int(x) for x in items]
+        bad = [
+            f"{n}={v} (valid {lo}..{hi})"
+            for n, v, (lo, hi) in zip(FIELDS, values, bounds, strict=True)
+            if not lo <= v <= hi
+        ]
+        if bad:
+            issues.append(
+                ParseIssue(
+                    kind="out_of_range", message=f"{text[:60]!r}: {'; '.join(bad)}", span=span, text=text
+                )
+            )
+            continue
+        actions.append(tuple(values))  # type: ignore[arg-type]
+    if not actions and not issues:
+        issues.append(
+            ParseIssue(
+                kind="no_list",
+                message="no 'Skill: [dx, dy, dz, iroll, ipitch, iyaw, gripper]' line in the reply",
+                span=(0, len(reply)),
+                text=reply[:200],
+            )
+        )
+    if len(actions) > len(want):
+        issues.append(
+            ParseIssue(
+                kind="too_many",
+                message=f"{len(actions)} actions for a {len(want)}-skill plan; "
+                f"dropped the last {len(actions) - len(want)}",
+                span=(0, len(reply)),
+                text="",
+            )
+        )
+        actions = actions[: len(want)]
+    result = ParseResult(
+        reply=reply, actions=tuple(actions), issues=tuple(sorted(issues, key=lambda i: i.span[0]))
+    )
+    return result.against_plan(len(want))
