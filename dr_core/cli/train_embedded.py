@@ -65,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
         threads=args.threads,
         recipe=recipe,
     )
-    demos = list(load_library(args.library or shipped_library_path()).demos)
+    library = load_library(args.library or shipped_library_path())
+    demos = list(library.demos)
     # The command that redoes this run, every setting spelt out (the library as <library> when
     # it is the shipped one, so the record reads the same on every machine).
     command = (
@@ -74,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         f"--style {args.style} --max-tokens {args.max_tokens} --eval-every {args.eval_every} "
         f"--validation-tasks {','.join(recipe.validation_tasks)}"
     )
-    result = train_embedded(demos, config, args.out, command=command)
+    result = train_embedded(demos, config, args.out, command=command, codec=library.codec)
     print(
         f"{result.train_episodes} train / {result.validation_episodes} validation episodes "
         f"({result.skipped_long} longer than {args.max_tokens} tokens skipped), {config.steps} steps in "

@@ -231,13 +231,9 @@ def cache_dir() -> Path:
     return base / "decompose-recompose" / "models"
 
 
-def tuned_gguf_path(adapter: LoraAdapter, src: str | Path | None = None) -> Path:
-    """``src`` (default: the embedded GGUF) with ``adapter`` merged, in the user cache (made on
-    first use, a few seconds), keyed by the source's size and the adapter's digest."""
-    if src is None:
-        from dr_core.llm.embedded import smollm2_gguf_path
-
-        src = smollm2_gguf_path()
+def tuned_gguf_path(adapter: LoraAdapter, src: str | Path) -> Path:
+    """``src`` (the embedded GGUF) with ``adapter`` merged, in the user cache (made on first use,
+    a few seconds), keyed by the source's size and the adapter's digest."""
     src = Path(src)
     if not src.is_file():
         raise BackendUnavailableError(f"GGUF file not found: {src}")

@@ -101,13 +101,14 @@ def leave_one_task_out(demos: Sequence[Any]) -> list[Any]:
 
 
 def training_episodes(
-    demos: Sequence[Any], recipe: TrainingRecipe, codec: ActionCodec | None = None
+    demos: Sequence[Any], recipe: TrainingRecipe, codec: ActionCodec
 ) -> Iterator[TrainingEpisode]:
     """Every labelled demo as a query, its prompt drawn from the other tasks' demos.
 
     The query's S_hat is its own cleaned labels (the plan a perfect planner would give); the
     retriever then runs as at inference, with the query task's demos excluded."""
-    codec = codec or ActionCodec()
+    # ``codec``: the library's own (its workspace bounds), as the predictor encodes with; another
+    # grid clips positions into the wrong box and the targets lose their heights.
     usable = [d for d in leave_one_task_out(demos) if d.skills and all(s is not None for s in d.skills)]
     if len({d.task for d in usable}) < 2:
         raise RecipeError("leave-one-task-out needs labelled demos of at least 2 seen tasks")

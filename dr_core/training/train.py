@@ -95,6 +95,7 @@ def train_embedded(
     log: Callable[[str], None] = print,
     base: tuple[Any, Any] | None = None,
     command: str = "",
+    codec: Any = None,
 ) -> TrainResult:
     """Train adapters on ``demos`` (seen tasks only); ``base``: (model, tokenizer) to adapt in
     place instead of a fresh copy of the embedded SmolLM2."""
@@ -106,7 +107,11 @@ def train_embedded(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    episodes = list(training_episodes(demos, config.recipe))  # a bad recipe fails before the model loads
+    if codec is None:
+        raise RecipeError("train_embedded needs the library's codec (Library.codec): its actions' voxel grid")
+    episodes = list(
+        training_episodes(demos, config.recipe, codec)
+    )  # a bad recipe fails before the model loads
     model, tok = base if base is not None else _load_base()
     encoded = [(e, *encode(tok, e)) for e in episodes]
     keep = [x for x in encoded if len(x[1]) <= config.max_tokens]
@@ -142,7 +147,7 @@ def train_embedded(
     np.savez(out / "lora.npz", **lora_state(model))
     record = {
         "command": command,  # how to redo the run (the CLI passes its own)
-        "library": {"demos": len(demos), "tasks": sorted({d.task for d in demos})},
+        "library": {"demos": len(demos), "tasks": sorted({d.task for d in demos}), "codec": repr(codec)},
         "recipe": config.recipe.to_dict(),
         "train": {k: v for k, v in asdict(config).items() if k != "recipe"},
         "episodes": {"train": len(train), "validation": len(val), "skipped_long": len(encoded) - len(keep)},

@@ -49,12 +49,13 @@ def test_training_lowers_the_loss_and_records_its_recipe(tiny, tmp_path):
     from dr_core.data.paths import shipped_library_path
     from dr_core.data.store import load_library
 
-    demos = list(load_library(shipped_library_path()).demos)
+    library = load_library(shipped_library_path())
+    demos = list(library.demos)
     recipe = TrainingRecipe(k_sim=1, k_cov=0, seed=3, validation_tasks=("turn_tap",))
     cfg = TrainConfig(
         steps=12, lr=5e-3, rank=4, max_tokens=2048, eval_every=6, validation_episodes=2, recipe=recipe
     )
-    result = train_embedded(demos, cfg, tmp_path / "run", base=tiny, log=lambda _: None)
+    result = train_embedded(demos, cfg, tmp_path / "run", base=tiny, log=lambda _: None, codec=library.codec)
     assert result.train_episodes > 0 and result.validation_episodes == 2
     (step0, loss0), (step_n, loss_n) = result.curve[0], result.curve[-1]
     assert step0 == 0 and step_n == 12 and loss_n < loss0
