@@ -63,7 +63,7 @@ def _kill_mid_request(w: WorkerLLM, sig: int, after_s: float = 0.4):
 
 def test_replies_and_token_counts_come_from_the_worker(worker):
     assert isinstance(worker, WorkerLLM)
-    assert worker.name == "embedded" and worker.model.endswith("@llama.cpp-q8_0")
+    assert worker.name == "embedded" and "@llama.cpp-q8_0" in worker.model  # "+lora-…" when tuned
     c = worker.complete(
         system_user(SYSTEM, QUERY),
         GenerationSettings(max_new_tokens=64, temperature=0.0),

@@ -70,6 +70,11 @@ def _prepare(c: Client) -> None:
     c.predict(api_name="/build_prompt")
 
 
+def _actions_reply(reply: str) -> bool:
+    # An action list, or the embedded model's relative style: one "Skill: [...]" line per skill.
+    return reply.startswith("[[") or "]: [" in reply
+
+
 def test_run_llm_replies_from_the_worker_and_survives_its_crash(dashboard):
     from dr_core.llm.worker import WorkerLLM
 
@@ -78,7 +83,7 @@ def test_run_llm_replies_from_the_worker_and_survives_its_crash(dashboard):
     assert isinstance(llm, WorkerLLM)
     _prepare(c)
     reply, report, _ = c.predict(api_name="/run_llm")
-    assert reply.startswith("[[") and "action(s)" in report
+    assert _actions_reply(reply) and "action(s)" in report
     assert llm.pid is not None and llm.pid != os.getpid()
 
     # Kill the worker while it evaluates the next request, as a native segfault would.
@@ -90,4 +95,4 @@ def test_run_llm_replies_from_the_worker_and_survives_its_crash(dashboard):
 
     # The server is still up, and the next request gets a new worker.
     reply, report, _ = c.predict(api_name="/run_llm")
-    assert reply.startswith("[[") and "LLM error" not in report
+    assert _actions_reply(reply) and "LLM error" not in report
