@@ -119,6 +119,15 @@ class EpisodeWorker:
                 self._envs[key] = self.workspace.make_env(task, render=render)
         return self._envs[key]
 
+    def _memo(self, llm: Any, build: Any) -> Any:
+        """The worker's one memo of greedy replies for the LLM settings ``llm`` (built once)."""
+        key = json.dumps(dict(llm), sort_keys=True, default=str)
+        if key not in self._memos:
+            from dr_core.llm.memo import MemoClient
+
+            self._memos[key] = MemoClient(build())
+        return self._memos[key]
+
     def _view(self, m: Method, unit: WorkUnit) -> Any:
         from dr_core.llm.recording import RecordingClient
 
@@ -129,12 +138,7 @@ class EpisodeWorker:
         if m.uses_llm_for_actions or m.planner == "llm":
             # The model is built once per worker, behind one memo of greedy replies (the same
             # prompt under another seed is answered once); each episode gets its own reply file.
-            key = json.dumps(dict(m.llm), sort_keys=True, default=str)
-            if key not in self._memos:
-                from dr_core.llm.memo import MemoClient
-
-                self._memos[key] = MemoClient(self._llm if self._llm is not None else view.llm())
-            inner = self._memos[key]
+            inner = self._memo(m.llm, lambda: self._llm if self._llm is not None else view.llm())
             path = record_path(self.run_dir, m.name, unit.task, unit.episode, unit.seed)
             planner_spec, own_spec = view.planner_spec(), dict(backends.llm)
             llm = {**m.llm, "record_path": str(path), "record_mode": self.record_mode}
@@ -144,15 +148,12 @@ class EpisodeWorker:
                 # The planner's own model (the untuned embedded one): its own memo and replies.
                 # Keyed as a method's own model is (m.llm, without the isolation), so a row
                 # that acts with the untuned model shares these replies.
-                pkey = json.dumps({**m.llm, "model": planner_spec["model"]}, sort_keys=True, default=str)
-                if pkey not in self._memos:
-                    from dr_core.llm.memo import MemoClient
-
-                    self._memos[pkey] = MemoClient(
-                        view.derive(backends=replace(backends, llm=planner_spec)).llm()
-                    )
+                planner = self._memo(
+                    {**m.llm, "model": planner_spec["model"]},
+                    lambda: view.derive(backends=replace(backends, llm=planner_spec)).llm(),
+                )
                 ppath = path.with_name(f"{path.stem}.planner{path.suffix}")
-                view.use_planner_llm(RecordingClient(self._memos[pkey], ppath, mode=self.record_mode))
+                view.use_planner_llm(RecordingClient(planner, ppath, mode=self.record_mode))
         return view
 
     def run(self, unit: WorkUnit) -> EpisodeRow:

@@ -35,7 +35,8 @@ from dr_core.predictors.base import (
     planner_details,
 )
 from dr_core.predictors.selection import SELECTIONS
-from dr_core.skills import SkillLabel, default_vocabulary
+from dr_core.prompting.relative import held_after
+from dr_core.skills import SkillLabel
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -73,8 +74,6 @@ class Recomposer:
         self.selection = selection
         self.random_seed = random_seed
         self._queries = 0  # a random selection draws anew for every query (as X-ICM's baseline)
-        vocab = default_vocabulary()
-        self._grasp, self._release = vocab.grasp_verb, vocab.release_verb
 
     def _candidates(self, order: list[int]) -> dict[tuple[str, int], list[_Pair]]:
         by_key: dict[tuple[str, int], list[_Pair]] = {}
@@ -166,10 +165,7 @@ class Recomposer:
                 {"skill": str(skill), "demo_id": demo.id, "segment": p.segment, "label": str(kf.label)}
             )
             prev_pos = np.asarray(self.codec.decode(disc)[0])
-            if skill.verb == self._grasp:
-                held = skill.objects[0]
-            elif skill.verb == self._release:
-                held = None
+            held = held_after(skill, held)
             prev_verb = skill.verb
         timings["recompose"] = time.perf_counter() - t
         trace = DecisionTrace(
