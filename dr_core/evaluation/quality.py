@@ -13,7 +13,7 @@ S_hat is S* by construction (match 1.0), which isolates retrieval from planning.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -63,17 +63,25 @@ def plan_metrics(predicted: Sequence[Any], expert: Sequence[Any]) -> dict[str, f
     }
 
 
-def _coverage_stats(result: Any, demos: list[Any]) -> dict[str, float]:
+def _coverage_stats(result: Any, demos: list[Any], library_tokens: Collection[str]) -> dict[str, float]:
     """What the coverage-aware library did for one query: its picks, the plan tokens the dynamic
-    demos missed (the gap), how many of those the picks filled, and how many tasks the dynamic
-    demos come from."""
+    demos missed (the gap), how many of those some library demo holds at all (fillable: the
+    most any pick can fill), how many the picks filled, and how many tasks the dynamic demos
+    come from."""
     gap = set(result.gap_before)
     return {
         "picks": float(len(result.coverage)),
         "gap": float(len(gap)),
+        "fillable": float(len(gap & set(library_tokens))),
         "filled": float(len(gap - set(result.gap_after))),
         "dynamic_tasks": float(len({demos[d.index].task for d in result.dynamic})),
     }
+
+
+def _one_task_cover(plan_tokens: set[str], task_tokens: dict[str, set[str]]) -> bool:
+    """Whether the demos of one seen task together hold every token of the plan: then a dynamic
+    library that retrieves that task leaves no gap for the coverage-aware library to fill."""
+    return any(plan_tokens <= toks for toks in task_tokens.values())
 
 
 def _mean_stats(cov: dict[str, list[dict[str, float]]]) -> dict[str, dict[str, float]]:
@@ -120,6 +128,9 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
         for c in configs
     }
     demo_plans = [tuple(str(s) for s in d.skills if s is not None) for d in demos]
+    task_tokens: dict[str, set[str]] = {}
+    for d in demos:
+        task_tokens.setdefault(d.task, set()).update(coverage_tokens(d.skills))
     per_task: dict[str, Any] = {}
     skipped: dict[str, str] = {}  # task -> why it could not be measured (the others still are)
     for task in config.tasks:
@@ -131,7 +142,7 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
         rec: dict[str, list[float]] = {c["name"]: [] for c in configs}
         rnd: dict[str, list[float]] = {c["name"]: [] for c in configs}
         cov: dict[str, list[dict[str, float]]] = {c["name"]: [] for c in configs}
-        match, match_random, ceiling = [], [], []
+        match, match_random, ceiling, one_task = [], [], [], []
         plans: list[dict[str, float]] = []
         failures = 0
         try:
@@ -148,6 +159,7 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
                     failures += 1
                 plans.append(plan_metrics(plan, expert))
                 target = coverage_tokens(expert)
+                one_task.append(float(_one_task_cover(coverage_tokens(plan), task_tokens)))
                 ceiling.append(_recall(target, demos, list(range(len(demos)))))
                 expert_text = tuple(str(s) for s in expert)
                 match.append(float(tuple(str(s) for s in plan) == expert_text))
@@ -161,7 +173,7 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
                     elif c["selection"] == "dual":
                         result = r.retrieve(plan, feature)
                         chosen = result.indices
-                        cov[c["name"]].append(_coverage_stats(result, demos))
+                        cov[c["name"]].append(_coverage_stats(result, demos, r.weights))
                     else:
                         chosen = None
                     draws = [
@@ -191,6 +203,7 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
             "recall_random": {k: float(np.mean(v)) for k, v in rnd.items()},
             "recall_ceiling": float(np.mean(ceiling)),  # the whole library: what no selection beats
             "coverage": _mean_stats(cov),
+            "plan_one_task": float(np.mean(one_task)),  # one seen task's demos hold all of S_hat
             "plan_match": float(np.mean(match)),
             "plan_match_random": float(np.mean(match_random)),
             "plan_verb_edit": float(np.mean([p["verb_edit"] for p in plans])),
@@ -311,23 +324,34 @@ def _coverage_lines(result: dict[str, Any]) -> list[str]:
     for name in names:
         lines += [
             f"Coverage-aware library ({name}), per task, means over episodes: picks = demos it adds; "
-            "gap = plan tokens the dynamic demos miss; filled = gap tokens the picks cover; "
-            "dyn. tasks = distinct tasks among the dynamic demos.",
+            "gap = plan tokens the dynamic demos miss; fillable = gap tokens some library demo "
+            "holds (the most any pick can fill); filled = gap tokens the picks cover; "
+            "one task = how often one seen task's demos hold every plan token (retrieving that "
+            "task then leaves no gap); dyn. tasks = distinct tasks among the dynamic demos.",
             "",
-            "| Task | level | picks | gap | filled | dyn. tasks | recall | random |",
-            "|---|---|---|---|---|---|---|---|",
+            "| Task | level | picks | gap | fillable | filled | one task | dyn. tasks | recall | random |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
-        with_picks = 0
+        with_picks = fillable = one_task = 0
         for task, v in result["tasks"].items():
             c = v.get("coverage", {}).get(name)
             if c is None:
                 continue
             with_picks += c["picks"] > 0
+            fillable += c.get("fillable", 0.0) > 0
+            one_task += v.get("plan_one_task", 0.0) > 0
             lines.append(
-                f"| {task} | {v['level'] or '-'} | {c['picks']:.1f} | {c['gap']:.1f} | {c['filled']:.1f} | "
-                f"{c['dynamic_tasks']:.1f} | {100 * v['recall'][name]:.1f} | "
-                f"{100 * v['recall_random'][name]:.1f} |"
+                f"| {task} | {v['level'] or '-'} | {c['picks']:.1f} | {c['gap']:.1f} | "
+                f"{c.get('fillable', float('nan')):.1f} | {c['filled']:.1f} | "
+                f"{100 * v.get('plan_one_task', float('nan')):.0f}% | {c['dynamic_tasks']:.1f} | "
+                f"{100 * v['recall'][name]:.1f} | {100 * v['recall_random'][name]:.1f} |"
             )
         n = len(result["tasks"])
-        lines += ["", f"Tasks where the coverage library adds demos: {with_picks} of {n}.", ""]
+        lines += [
+            "",
+            f"Tasks where the coverage library adds demos: {with_picks} of {n}; with a gap some "
+            f"library demo can fill: {fillable} of {n}; whose plan one seen task's demos hold whole: "
+            f"{one_task} of {n}.",
+            "",
+        ]
     return lines

@@ -260,6 +260,8 @@ def action_integers(
 
 def _inside(number: str, lo: int, hi: int) -> bool:
     # For "4…" too: a number within 0..hi starts with 4 exactly when 4 itself is within it.
+    if number == "-":  # a bare sign: some negative number, allowed where the range has one
+        return lo <= -1
     return re.fullmatch(r"-?\d+", number) is not None and lo <= int(number) <= hi
 
 
@@ -284,6 +286,10 @@ def _alternatives(
                 # at an earlier one its remaining digits are unseen.
                 more = not last and m.end() == len(rest)
                 label = head + m.group() + ("…" if more else "")
+            elif rest is not None and not head and re.fullmatch(r"-\d*", rest):
+                # A sign where the number starts: a negative number (the relative style's
+                # offsets), its digits unseen unless the token carries them all.
+                label = rest + ("…" if not last or rest == "-" else "")
             elif rest is not None and head:
                 label = head  # a non-digit after some digits: the number ends early
             else:

@@ -26,10 +26,13 @@ def test_recall_grows_from_zero_demos_and_beats_random_at_few(recompose_config):
     assert s["demos=5"]["recall_all"] >= s["demos=5"]["recall_random_all"]
     assert q["plan_match"]["plan_match_all"] == 1.0  # the expert planner's S_hat is the expert plan
     cov = q["tasks"][L2_TASK]["coverage"]["demos=5"]  # the dual library's coverage side, per task
-    assert set(cov) == {"picks", "gap", "filled", "dynamic_tasks"} and cov["filled"] <= cov["gap"]
+    assert set(cov) == {"picks", "gap", "fillable", "filled", "dynamic_tasks"}
+    assert cov["filled"] <= cov["fillable"] <= cov["gap"]
+    assert 0.0 <= q["tasks"][L2_TASK]["plan_one_task"] <= 1.0
     assert 0 <= cov["picks"] <= 3 and cov["dynamic_tasks"] >= 1
     md = quality_markdown(q)
     assert "Coverage-aware library (demos=5)" in md and f"| {L2_TASK} | 2 |" in md
+    assert "with a gap some library demo can fill:" in md and "| fillable |" in md
     assert "| demos=5 | dual | 2 | 3 |" in md and "expert planner: S_hat is the expert plan" in md
 
 
@@ -58,3 +61,24 @@ def test_a_task_that_fails_is_reported_and_the_others_still_measured(recompose_c
         "**close_drawer not measured**: RuntimeError: the expert of close_drawer fell over"
         in quality_markdown(q)
     )
+
+
+def test_one_task_cover_and_fillable_gap_explain_an_idle_coverage_library():
+    """The two reasons the coverage-aware library adds nothing: one seen task already holds the
+    whole plan, or the gap's tokens are in no library demo."""
+    from types import SimpleNamespace
+
+    from dr_core.evaluation.quality import _coverage_stats, _one_task_cover
+
+    tasks = {"close_box": {"V:Reach", "V:Close", "B:Reach->Close"}, "push_buttons": {"V:Press"}}
+    assert _one_task_cover({"V:Reach", "V:Close"}, tasks)
+    assert not _one_task_cover({"V:Close", "V:Press"}, tasks)  # two tasks needed: a fillable gap
+    demos = [SimpleNamespace(task="close_box")]
+    result = SimpleNamespace(
+        gap_before=("V:Press", "B:Close->Close"),
+        gap_after=("B:Close->Close",),
+        coverage=(object(),),
+        dynamic=(SimpleNamespace(index=0),),
+    )
+    stats = _coverage_stats(result, demos, library_tokens={"V:Press", "V:Close"})
+    assert stats == {"picks": 1.0, "gap": 2.0, "fillable": 1.0, "filled": 1.0, "dynamic_tasks": 1.0}

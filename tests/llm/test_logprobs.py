@@ -200,3 +200,18 @@ def test_settings_keep_old_record_keys_and_check_the_count():
     assert GenerationSettings.from_dict(GenerationSettings(top_logprobs=5).to_dict()).top_logprobs == 5
     with pytest.raises(LLMConfigError, match="top_logprobs must be in 0..20"):
         GenerationSettings(top_logprobs=21)
+
+
+def test_a_sign_alternative_starts_a_negative_number_inside_a_signed_range():
+    """The relative style's offsets are signed: a "-" where a number starts is the start of a
+    negative offset (allowed in -99..99), not a stray token outside the range."""
+    ln = math.log
+    text = "[[5, 0, 0, 0, 0, 0, 1]]"
+    pieces = [("[[", 0.0, []), ("5", ln(0.7), [("-", ln(0.2)), ("-3", ln(0.05))])]
+    pieces += [(c, 0.0, []) for c in ", 0, 0, 0, 0, 0, 1]]"]
+    signed = action_integers(text, _lp(pieces), UPPER, lower=(-99, -99, -99, 0, 0, 0, 0))
+    alts = {a.text: a for a in signed[0].alternatives}
+    assert alts.keys() == {"5", "-…", "-3"}
+    assert alts["-…"].inside and alts["-3"].inside and math.isclose(alts["-…"].prob, 0.2)
+    unsigned = action_integers(text, _lp(pieces), UPPER)
+    assert not {a.text: a for a in unsigned[0].alternatives}["-…"].inside  # 0..99 has no negatives
