@@ -30,9 +30,9 @@ def main() -> None:
 
     from dr_core.exceptions import DRError
     from dr_core.importers import RLBenchImportConfig, find_episodes
-    from tests.rlbench_fixture import write_episode
     from dr_core.importers.rlbench_pickle import safe_loads
     from dr_core.importers.sandbox import ImportSandbox, SandboxLimits
+    from tests.rlbench_fixture import write_episode
     from tests.security.payloads import BOMBS, CHILD_ONLY
 
     def peak_mib() -> float:

@@ -159,6 +159,7 @@ class WorkerLLM:
         self._lock = threading.Lock()
         self._worker: _Worker | None = None
         self._cancelled = False
+        self._caller: int | None = None  # the thread whose request is in flight
 
     @property
     def using_fallback(self) -> bool:
@@ -181,10 +182,16 @@ class WorkerLLM:
     def count_tokens(self, text: str) -> int:
         return int(self._call("count_tokens", (text,)))
 
-    def cancel(self) -> bool:
-        """End the request in flight (its caller gets LLMCancelledError); True if one ran."""
+    def cancel(self, thread: int | None = None) -> bool:
+        """End the request in flight (its caller gets LLMCancelledError); True if one ran.
+
+        ``thread``: cancel only a request sent from that thread (``threading.get_ident()``). One
+        model serves every dashboard session, so a session's Stop names its own rollout thread
+        and never ends another session's request."""
         w = self._worker
         if w is None or not self._lock.locked():
+            return False
+        if thread is not None and self._caller != thread:
             return False
         self._cancelled = True
         w.stop()
@@ -205,6 +212,7 @@ class WorkerLLM:
     def _call(self, op: str, args: tuple[Any, ...]) -> Any:
         with self._lock:
             self._cancelled = False
+            self._caller = threading.get_ident()
             if self._worker is None or not self._worker.alive():
                 self._worker = _Worker(self.spec.to_dict(), self._build)
             w = self._worker

@@ -401,9 +401,11 @@ class RolloutRunner:
             return "nothing is running"
         job.stop.set()
         cancelled = False
+        # The model is shared by every session: cancel only the request this job's thread sent.
+        thread = job.thread.ident if job.thread is not None else None
         for client in job._llms:
             cancel = getattr(client, "cancel", None)
-            cancelled = (bool(cancel()) if callable(cancel) else False) or cancelled
+            cancelled = (bool(cancel(thread=thread)) if callable(cancel) else False) or cancelled
         if job.playback is not None:
             job.playback.halt()
         self._refresh_overlay(job)

@@ -122,6 +122,30 @@ def test_cancel_ends_the_request_in_flight(worker):
     assert worker.count_tokens("again") > 0  # a new worker answers
 
 
+def test_cancel_for_another_thread_leaves_the_request_running(worker):
+    """One model serves every dashboard session: a Stop names its own rollout thread, and a
+    request another session's thread sent runs on."""
+    worker.count_tokens("warm up")
+    out: dict[str, object] = {}
+
+    def run() -> None:
+        try:
+            out["reply"] = worker.complete(
+                system_user(SYSTEM, "Say hello."), GenerationSettings(max_new_tokens=120, temperature=0.0)
+            )
+        except Exception as e:
+            out["error"] = e
+
+    t = threading.Thread(target=run)
+    t.start()
+    time.sleep(0.3)
+    assert t.is_alive()  # the request is in flight
+    assert not worker.cancel(thread=threading.get_ident())  # this test's thread sent nothing
+    t.join(timeout=60)
+    assert "error" not in out and out["reply"].text
+    assert not worker.cancel(thread=t.ident)  # nothing in flight any more
+
+
 def test_errors_raised_in_the_worker_arrive_as_themselves(worker):
     with pytest.raises(LLMConfigError, match="text model"):
         from dr_core.llm.base import ChatMessage

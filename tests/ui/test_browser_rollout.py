@@ -66,7 +66,7 @@ class ThinkingLLM:
                 self.cancelled.wait(timeout=60)
                 raise LLMCancelledError("slow (thinking): request cancelled")
 
-            def cancel(self) -> bool:
+            def cancel(self, thread: int | None = None) -> bool:
                 running = self.in_flight.is_set() and not self.cancelled.is_set()
                 self.cancelled.set()
                 return running

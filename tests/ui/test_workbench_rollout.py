@@ -92,7 +92,7 @@ class CancellableLLM:
 
                 return Completion(text="[[60, 40, 30, 0, 36, 36, 1]]", model=self.model, backend=self.name)
 
-            def cancel(self) -> bool:
+            def cancel(self, thread: int | None = None) -> bool:
                 running = self.in_flight.is_set() and not self.cancelled.is_set()
                 self.cancelled.set()
                 return running
