@@ -70,7 +70,7 @@ def test_retrieve_table_with_features(library, tmp_path, capsys):
     assert rc == 0
     out = capsys.readouterr().out
     assert "pick-0" in out and "press-0" not in out.split("plan tokens")[0].split("\n", 2)[2]
-    assert "gap after the coverage library" in out
+    assert "gap after the coverage library" in out and "gap tokens in no library demo" in out
 
 
 @pytest.mark.parametrize(

@@ -11,7 +11,7 @@ import numpy as np
 from dr_core.config import DRConfig
 from dr_core.data.records import Demo
 from dr_core.exceptions import LibraryError, RetrievalError
-from dr_core.retrieval import DualLibraryRetriever, RetrievalResult
+from dr_core.retrieval import DualLibraryRetriever, RetrievalResult, tokens_in_no_demo
 from dr_core.skills import parse_plan
 
 
@@ -130,5 +130,7 @@ def format_result(result: RetrievalResult, demos: list[Demo]) -> str:
         f"plan tokens: {', '.join(result.plan_tokens) or '(none)'}",
         f"gap after the dynamic library: {', '.join(result.gap_before) or '(none)'}",
         f"gap after the coverage library: {', '.join(result.gap_after) or '(none)'}",
+        "gap tokens in no library demo (no pick can fill them): "
+        + (", ".join(tokens_in_no_demo(result.gap_before, (d.skills for d in demos))) or "(none)"),
     ]
     return "\n".join(lines)

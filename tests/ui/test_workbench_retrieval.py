@@ -7,6 +7,7 @@ import json
 import pytest
 
 from dr_core.exceptions import DRError, SkillLabelError
+from dr_core.retrieval import coverage_tokens
 from dr_core.workbench import retrieval as wb
 
 pytest.importorskip("mujoco")
@@ -38,7 +39,11 @@ def test_plan_rank_prompt_and_llm(ws, session):
         "gap after the dynamic library",
         "coverage picks",
         "gap after the coverage library",
+        "gap tokens in no library demo",
     }
+    held = set().union(*(coverage_tokens(d.skills) for d in ws.demos()))
+    assert all(t not in held for t in coverage["gap tokens in no library demo"])
+    assert set(coverage["gap tokens in no library demo"]) <= set(coverage["gap after the dynamic library"])
     text, tokens, diff = wb.build_prompt_view(ws, session)
     assert text.startswith("You control a Franka Panda") and "plan: " + plan in text
     assert tokens[-1][0] == "total" and tokens[-1][1] == sum(n for _, n in tokens[:-1])
@@ -174,3 +179,15 @@ def test_the_embedded_models_relative_reply_is_placed_in_the_scene(ws, session):
     anchor = first.objects[-1]
     voxel = ws.codec.voxelize([session.observation.objects[anchor].position])[0]
     assert json.loads(rows[0][1])[:3] == [int(voxel[0]), int(voxel[1]), int(voxel[2]) + 5]
+
+
+def test_the_coverage_view_names_gap_tokens_no_demo_holds():
+    """Why the coverage-aware library can leave a gap open: no library demo has the token."""
+
+    from dr_core.retrieval import tokens_in_no_demo
+
+    demos = [("Reach[lid]", "Close[lid]")]
+    assert tokens_in_no_demo(["B:Reach->Close", "B:Close->Close", "V:Press"], demos) == [
+        "B:Close->Close",
+        "V:Press",
+    ]
