@@ -610,6 +610,15 @@ class GrammarLogitsProcessor:
             raise LLMConfigError("constrained decoding needs the model's end-of-sequence token id")
         self.prompt_len = prompt_len
         self.max_new_tokens = max_new_tokens
+        need = self.automaton.distance(self.automaton.start)
+        if max_new_tokens is not None and need > max_new_tokens:
+            # The budget counts a token per character (the worst case), so the mask would end
+            # the reply at once: an empty reply that says nothing of why.
+            raise LLMConfigError(
+                f"the shortest reply the {constraint.name} grammar allows is {need:.0f} characters, and "
+                f"max_new_tokens={max_new_tokens} must cover it (the constrained decoder counts one "
+                f"token per character at worst); raise max_new_tokens to at least {need:.0f}"
+            )
         # Per automaton and token index, shared by every processor of the same grammar and
         # tokenizer: a state's successors are found once (a trie walk), not once per request.
         self._next, self._allowed = _step_tables(self.automaton, self.index, tuple(self.eos))

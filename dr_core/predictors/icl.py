@@ -35,7 +35,7 @@ from dr_core.prompting import (
 )
 from dr_core.prompting.observation import observation_text, scene_voxels
 from dr_core.prompting.parser import ParseResult
-from dr_core.prompting.relative import absolute_actions, parse_relative
+from dr_core.prompting.relative import absolute_actions, longest_reply, parse_relative
 from dr_core.retrieval import RetrievalResult
 from dr_core.skills import SkillLabel
 
@@ -193,8 +193,13 @@ class ICLPredictor:
                 return parse_relative(reply, prompt.plan, self.codec)
             return parse_actions(reply, self.codec, cfg.max_actions)
 
+        budget = cfg.max_new_tokens
+        if relative:
+            # One line per plan skill, its label spelled out: a 14-skill plan needs ~600 tokens,
+            # so the budget grows with the plan (a token is at least one character, plus EOS).
+            budget = max(budget, len(longest_reply(prompt.plan, self.codec)) + 8)
         settings = GenerationSettings(
-            max_new_tokens=cfg.max_new_tokens, temperature=cfg.temperature, seed=cfg.sampling_seed
+            max_new_tokens=budget, temperature=cfg.temperature, seed=cfg.sampling_seed
         )
         t = time.perf_counter()
         try:

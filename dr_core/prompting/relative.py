@@ -137,6 +137,14 @@ def step_line(skill: str, action: Sequence[int]) -> str:
     return f"{skill}: [{', '.join(str(int(v)) for v in action)}]"
 
 
+def longest_reply(plan: Sequence[SkillLabel | str], codec: ActionCodec) -> str:
+    """The longest reply the relative grammar allows for ``plan``: every number at its widest.
+    Its length in characters bounds the reply's tokens (a token is at least one character)."""
+    bounds = offset_bounds(codec)
+    widest = [lo for lo, _ in bounds[:3]] + [hi for _, hi in bounds[3:]]
+    return "\n".join(step_line(str(s), widest) for s in plan)
+
+
 _LINE = re.compile(r"(?m)^[ \t]*(?P<label>[^:\n\[]+(?:\[[^\]\n]*\])?)[ \t]*:[ \t]*(?P<list>\[[^\[\]\n]*\]?)")
 
 

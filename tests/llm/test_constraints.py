@@ -14,6 +14,7 @@ from dr_core.llm import (
     ActionListConstraint,
     ConstraintViolation,
     LLMConfigError,
+    SkillActionConstraint,
     SkillLabelConstraint,
     SkillPlanConstraint,
 )
@@ -190,10 +191,11 @@ def test_token_vocab_recovers_byte_level_text():
     assert tok.eos_token_id not in idx.texts  # special tokens never spell grammar text
 
 
-@pytest.mark.parametrize("budget", [16, 23, 40])
+@pytest.mark.parametrize("budget", [17, 23, 40])
 def test_budget_aware_decoding_closes_the_list_in_time(budget):
     # With single-character steps the shortest valid reply is "[[0,0,0,0,0,0,0]]" (17 chars);
-    # a budget at or above it always ends in a complete list, however the logits push.
+    # a budget at or above it always ends in a complete list, however the logits push (a
+    # smaller one is refused: test_a_budget_below_the_shortest_reply_is_refused_with_the_numbers).
     torch = pytest.importorskip("torch")
     from dr_core.llm import GrammarLogitsProcessor
 
@@ -208,9 +210,21 @@ def test_budget_aware_decoding_closes_the_list_in_time(budget):
             break
         ids = torch.cat([ids, torch.tensor([[nxt]])], dim=1)
     text = tok.decode(ids[0].tolist())
-    if budget >= 17:
-        assert c.validate(text), text
+    assert c.validate(text), text
     assert ids.shape[1] <= budget
+
+
+def test_a_budget_below_the_shortest_reply_is_refused_with_the_numbers():
+    """The budget counts a token per character: a grammar whose shortest reply is longer than
+    max_new_tokens would end the reply at once (an empty reply that says nothing of why)."""
+    from dr_core.llm import GrammarLogitsProcessor
+
+    tok = _tok()
+    c = SkillActionConstraint(["Reach[red_block]", "Grasp[red_block]"])
+    need = c.automaton().distance(c.automaton().start)
+    with pytest.raises(LLMConfigError, match=f"at least {need:.0f}"):
+        GrammarLogitsProcessor(c, tok, [tok.eos_token_id], prompt_len=0, max_new_tokens=int(need) - 1)
+    GrammarLogitsProcessor(c, tok, [tok.eos_token_id], prompt_len=0, max_new_tokens=int(need))
 
 
 def test_distance_to_acceptance():

@@ -32,6 +32,7 @@ class ScriptedLLM(BaseClient):
 
     def _generate(self, messages, settings, constraint):
         self.requests.append(messages)
+        self.settings = settings
         reply = self.replies.pop(0)
         if isinstance(reply, Exception):
             raise reply
@@ -129,3 +130,24 @@ def test_relative_style_places_the_offsets_in_the_query_scene(library, query_obs
     system, user = llm.requests[0]
     assert "relative to the skill's reference" in system.content
     assert user.content.rstrip().endswith("plan: " + ", ".join(PLAN))
+
+
+def test_a_long_relative_plan_gets_the_token_budget_its_reply_needs(library, query_obs):
+    """A 14-skill plan's reply spells 14 labels: the fixed 320 tokens cannot hold it (the
+    budget-aware grammar then ended the reply at once, empty), so the budget grows with it."""
+    from dr_core.llm.constraints import SkillActionConstraint
+
+    plan = PLAN * 4
+    lines = [f"{s}: [0, 0, 1, 0, 36, 36, {int(s.startswith(('Reach', 'Release')))}]" for s in plan]
+    llm = ScriptedLLM(["\n".join(lines)])
+    p = ICLPredictor(library, llm, FixedPlanner(plan), ICLConfig(prompt_style="relative"))
+    d = p.predict(query(query_obs))
+    assert d.ok, d.trace.error
+    longest = "\n".join(f"{s}: [-99, -99, -99, 71, 71, 71, 1]" for s in plan)
+    assert llm.settings.max_new_tokens >= len(longest) > 320
+    # The budget covers what the grammar can need: its shortest reply fits with room to spare.
+    a = SkillActionConstraint(plan, upper=p.codec.upper).automaton()
+    assert a.distance(a.start) < llm.settings.max_new_tokens
+    short = ScriptedLLM(["[[60, 40, 30, 0, 36, 36, 1]]"])
+    ICLPredictor(library, short, FixedPlanner(PLAN), ICLConfig()).predict(query(query_obs))
+    assert short.settings.max_new_tokens == ICLConfig().max_new_tokens  # absolute style: unchanged
