@@ -155,7 +155,12 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
     summary = summarize(rows, cfg.tasks, methods, cfg.seeds)
     extras = method_extras(metrics, cfg.tasks, methods, cfg.seeds)
     planners = {
-        m["name"]: "oracle plan" if (m.get("planner") or cfg.planner) == "expert" else "LLM planner"
+        # bs draws its demos at random and never asks the planner: its plan column says so
+        m["name"]: "no plan"
+        if extras[m["name"]]["plan_source"] == "none"
+        else "oracle plan"
+        if (m.get("planner") or cfg.planner) == "expert"
+        else "LLM planner"
         for m in info["methods"]
     }
     expected = cfg.episodes * cfg.seeds * len(cfg.tasks)

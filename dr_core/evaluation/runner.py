@@ -231,7 +231,8 @@ class EpisodeWorker:
         from dr_core.evaluation.quality import plan_metrics
 
         decisions = [d.get("trace", d) for d in trace.get("decisions", [])]
-        first = next((d for d in decisions if d.get("plan")), None)
+        # The first decision with a plan (else the first at all: bs's says "none")
+        first = next((d for d in decisions if d.get("plan")), decisions[0] if decisions else None)
         out: dict[str, Any] = {
             "plan_source": first.get("plan_source", "") if first else "",
             "demos_in_prompt": [
@@ -247,7 +248,9 @@ class EpisodeWorker:
                 expert = [str(x) for x in view.expert_plan(ep.task, ep.env_seed, ep.variation)]
             except Exception:  # noqa: BLE001 - no expert plan: no plan quality for this row
                 expert = None
-            if expert is not None:
+            # bs makes no plan, so it has no plan quality; an episode without a decision counts
+            # as an empty plan.
+            if expert is not None and not (first and first.get("plan_source") == "none"):
                 plan = list(first["plan"]) if first else []
                 out["plan_quality"] = {**plan_metrics(plan, expert), "plan": plan, "expert": expert}
         return out

@@ -110,3 +110,18 @@ def test_eval_config_validates_the_new_settings(shipped_copy):
         EvalConfig(library=str(shipped_copy), tasks=("close_drawer",), prompt_style="json")
     with pytest.raises(EvalError, match="0..20"):
         EvalConfig(library=str(shipped_copy), tasks=("close_drawer",), pose_jitter_mm=-1)
+
+
+def test_bs_makes_no_plan_and_gets_no_plan_quality_row(recompose_config, hashed_llm, tmp_path):
+    """bs draws its demos at random and never asks the planner: its plan column says "no plan"
+    and it has no plan-quality row (an F1 of 0 there would read as a planner failure)."""
+    cfg = replace(
+        recompose_config, planner="llm", predictor="icl", grid_values=("bs",), tasks=("close_drawer",),
+        seeds=1, max_steps=2, oracle_row=False, llm={"backend": "embedded", "model": "untuned"},
+    )  # fmt: skip
+    run_evaluation(cfg, tmp_path / "run", llm=hashed_llm(), progress=False)
+    report = write_report(tmp_path / "run", figures=False)
+    assert report["planners"]["bs"] == "no plan"
+    assert report["extras"]["bs"]["plan_quality"]["f1"] is None
+    md = to_markdown(report)
+    assert "| bs | no plan |" in md and "Plan quality of the LLM planner" not in md
