@@ -3,8 +3,8 @@ its worker process): a failed Retrieve clears what it made stale and says why, t
 strip shows each integer's alternatives and allowed range, and a what-if (a demo dropped)
 shows the new reply beside the old one.
 
-Screenshots: retrieval_heat_strip.png and retrieval_whatif.png (in ``$DR_SCREENSHOT_DIR`` when
-set, e.g. docs/screenshots)."""
+Screenshots: retrieval_coverage.png, retrieval_heat_strip.png and retrieval_whatif.png (in
+``$DR_SCREENSHOT_DIR`` when set, e.g. docs/screenshots)."""
 
 from __future__ import annotations
 
@@ -108,6 +108,9 @@ def _walk_through(url: str, d, tmp_path: Path) -> None:
     set_text(d, plan_box, plan)
     click(d, "ret-rank")
     wait.until(lambda drv: not text_of(drv, "#ret-rank-status").strip())
+    # The coverage view says which gap tokens no library demo holds (why a gap stays open).
+    wait.until(lambda drv: "gap tokens in no library demo" in text_of(drv, "#ret-coverage"))
+    element_shot(d, "#ret-coverage", tmp_path, "retrieval_coverage")
     click(d, "ret-prompt")
     wait.until(lambda drv: "You control" in drv.find_element(By.CSS_SELECTOR, "#ret-prompt-text").text)
 

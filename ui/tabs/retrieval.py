@@ -163,7 +163,10 @@ def build(ctx: UIContext) -> None:
         elem_id="ret-ranking",
         max_height=320,
     )
-    coverage = gr.JSON(label="coverage view: plan tokens, gap, coverage picks, gap after")
+    coverage = gr.JSON(
+        label="coverage view: plan tokens, gap, coverage picks, gap after, gap tokens no demo holds",
+        elem_id="ret-coverage",
+    )
     prompt_b = gr.Button("Build prompt", elem_id="ret-prompt")
     with gr.Row():
         prompt_text = gr.Code(
