@@ -36,11 +36,13 @@ def main() -> int:
     )
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    ws = Workspace(shipped_library_path(), backends=BackendConfig(planner="llm"))
     totals: dict[str, list[tuple[float, float]]] = {}
     print("model | task | demos | prompt tokens | plan s | retrieval s | llm s | total s | parsed")
-    try:
-        for model in [m.strip() for m in args.models.split(",") if m.strip()]:
+    for model in [m.strip() for m in args.models.split(",") if m.strip()]:
+        # A workspace (and so a planner process) per model: the second model must not find the
+        # first one's plan prompts warm in the planner's prefix cache.
+        ws = Workspace(shipped_library_path(), backends=BackendConfig(planner="llm"))
+        try:
             method = replace(METHODS["sa-icl"], llm={"backend": "embedded", "model": model})
             view = method_view(method, ws)
             for task in [t.strip() for t in args.tasks.split(",") if t.strip()]:
@@ -62,8 +64,8 @@ def main() -> int:
                     f"{s.get('plan', 0):.1f} | {s.get('retrieval', 0):.2f} | {s.get('llm', 0):.1f} | "
                     f"{total:.1f} | {'yes' if d.ok else 'no: ' + (tr.error or d.failure)}"
                 )
-    finally:
-        ws.close()
+        finally:
+            ws.close()
     for model, rows in totals.items():
         llm = statistics.median(r[0] for r in rows)
         total = statistics.median(r[1] for r in rows)
