@@ -11,7 +11,7 @@ import numpy as np
 from dr_core.config import DRConfig
 from dr_core.data.records import Demo
 from dr_core.exceptions import LibraryError, RetrievalError
-from dr_core.retrieval import DualLibraryRetriever, RetrievalResult, tokens_in_no_demo
+from dr_core.retrieval import DualLibraryRetriever, RetrievalResult
 from dr_core.skills import parse_plan
 
 
@@ -107,11 +107,11 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
     else:
-        print(format_result(result, demos))
+        print(format_result(result, demos, retriever))
     return 0
 
 
-def format_result(result: RetrievalResult, demos: list[Demo]) -> str:
+def format_result(result: RetrievalResult, demos: list[Demo], retriever: DualLibraryRetriever) -> str:
     lines = [f"plan: {', '.join(result.plan)}", ""]
     lines.append(
         f"{'#':>3}  {'library':<9} {'demo':<28} {'task':<26} {'visual':>7} {'plan':>6} {'fused':>6}  note"
@@ -131,6 +131,6 @@ def format_result(result: RetrievalResult, demos: list[Demo]) -> str:
         f"gap after the dynamic library: {', '.join(result.gap_before) or '(none)'}",
         f"gap after the coverage library: {', '.join(result.gap_after) or '(none)'}",
         "gap tokens in no library demo (no pick can fill them): "
-        + (", ".join(tokens_in_no_demo(result.gap_before, (d.skills for d in demos))) or "(none)"),
+        + (", ".join(retriever.tokens_in_no_demo(result.gap_before)) or "(none)"),
     ]
     return "\n".join(lines)

@@ -92,6 +92,13 @@ def summarize(
     return out
 
 
+def _plan_column(method: dict[str, Any], extras: dict[str, Any], planner: str) -> str:
+    """Where a method's plans came from; bs draws its demos at random and never plans."""
+    if extras["plan_source"] == "none":
+        return "no plan"
+    return "oracle plan" if (method.get("planner") or planner) == "expert" else "LLM planner"
+
+
 def _mean(values: list[float]) -> float | None:
     return float(np.mean(values)) if values else None
 
@@ -154,15 +161,7 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
     methods = [m["name"] for m in info["methods"]]
     summary = summarize(rows, cfg.tasks, methods, cfg.seeds)
     extras = method_extras(metrics, cfg.tasks, methods, cfg.seeds)
-    planners = {
-        # bs draws its demos at random and never asks the planner: its plan column says so
-        m["name"]: "no plan"
-        if extras[m["name"]]["plan_source"] == "none"
-        else "oracle plan"
-        if (m.get("planner") or cfg.planner) == "expert"
-        else "LLM planner"
-        for m in info["methods"]
-    }
+    planners = {m["name"]: _plan_column(m, extras[m["name"]], cfg.planner) for m in info["methods"]}
     expected = cfg.episodes * cfg.seeds * len(cfg.tasks)
     agnostos = is_agnostos_run(cfg.tasks)
     return {

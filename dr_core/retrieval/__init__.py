@@ -1,6 +1,6 @@
 """Dual-library demonstration retrieval: the dynamic library and the coverage-aware library."""
 
-from dr_core.retrieval.coverage import idf_weight, idf_weights, select_coverage, tokens_in_no_demo
+from dr_core.retrieval.coverage import idf_weight, idf_weights, select_coverage
 from dr_core.retrieval.dynamic import (
     fuse_scores,
     jaccard,
@@ -28,7 +28,6 @@ __all__ = [
     "minmax_normalize",
     "plan_similarity",
     "select_coverage",
-    "tokens_in_no_demo",
     "top_k",
     "verb_bigrams",
     "verb_set",

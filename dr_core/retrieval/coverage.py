@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dr_core.exceptions import RetrievalError
-from dr_core.retrieval.tokens import SkillSeq, TokenIndex, coverage_tokens, sorted_tokens
+from dr_core.retrieval.tokens import SkillSeq, TokenIndex, sorted_tokens
 
 
 def idf_weights(token_sets: Sequence[Iterable[str]], beta: float = 0.5) -> dict[str, float]:
@@ -34,15 +34,6 @@ def idf_weights(token_sets: Sequence[Iterable[str]], beta: float = 0.5) -> dict[
 
 def idf_weight(df: int, n: int, beta: float = 0.5) -> float:
     return (math.log((n + 1) / (df + 1)) + 1.0) ** beta
-
-
-def tokens_in_no_demo(tokens: Iterable[str], skill_seqs: Iterable[SkillSeq]) -> list[str]:
-    """The ``tokens`` (in their order) that no demo's skill sequence holds: gap tokens that no
-    pick of the coverage-aware library can fill, whatever k_cov is."""
-    held: set[str] = set()
-    for skills in skill_seqs:
-        held |= coverage_tokens(skills)
-    return [t for t in tokens if t not in held]
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ Everything is vectorised over demos: a (N, D) feature matrix and the bit-packed 
 
 from __future__ import annotations
 
-from collections.abc import Collection, Sequence
+from collections.abc import Collection, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -147,6 +147,11 @@ class DualLibraryRetriever:
 
     def __len__(self) -> int:
         return len(self.index)
+
+    def tokens_in_no_demo(self, tokens: Iterable[str]) -> list[str]:
+        """The ``tokens`` (in their order) that no library demo holds (they have no IDF weight):
+        gap tokens that no pick of the coverage-aware library can fill, whatever k_cov is."""
+        return [t for t in tokens if t not in self.weights]
 
     def positions(self, ids: Collection[str | int]) -> list[int]:
         """Library positions of demo ids (ints pass through); unknown ids raise, naming a few valid ones."""

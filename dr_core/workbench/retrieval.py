@@ -23,7 +23,6 @@ import numpy as np
 from dr_core.exceptions import DRError
 from dr_core.predictors import ICLPredictor, PredictorQuery
 from dr_core.prompting import Prompt
-from dr_core.retrieval import tokens_in_no_demo
 from dr_core.skills import SkillLabel, format_plan, parse_plan
 
 RANKING_COLUMNS = ["rank", "library", "demo", "task", "visual", "visual (norm)", "plan", "fused", "note"]
@@ -170,8 +169,8 @@ def retrieve(ws: Any, s: RetrievalSession) -> tuple[list[list[Any]], dict[str, A
         ],
         "gap after the coverage library": record.get("gap_after", []),
         # Why a gap can stay open: no demo of the library holds these tokens at all.
-        "gap tokens in no library demo": tokens_in_no_demo(
-            record.get("gap_before", []), (d.skills for d in demos.values())
+        "gap tokens in no library demo": p.library.retriever(p.config.retrieval).tokens_in_no_demo(
+            record.get("gap_before", [])
         ),
     }
     return rows, coverage

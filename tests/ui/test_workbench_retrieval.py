@@ -184,10 +184,10 @@ def test_the_embedded_models_relative_reply_is_placed_in_the_scene(ws, session):
 def test_the_coverage_view_names_gap_tokens_no_demo_holds():
     """Why the coverage-aware library can leave a gap open: no library demo has the token."""
 
-    from dr_core.retrieval import tokens_in_no_demo
+    from dr_core.retrieval import DualLibraryRetriever
 
-    demos = [("Reach[lid]", "Close[lid]")]
-    assert tokens_in_no_demo(["B:Reach->Close", "B:Close->Close", "V:Press"], demos) == [
+    retriever = DualLibraryRetriever([("Reach[lid]", "Close[lid]")])
+    assert retriever.tokens_in_no_demo(["B:Reach->Close", "B:Close->Close", "V:Press"]) == [
         "B:Close->Close",
         "V:Press",
     ]
