@@ -3,6 +3,7 @@ the dual-library retrieval, the prompt and the LLM reply, timed per phase, tuned
 
     python benchmarks/bench_icl_decision.py                       # 4 unseen tasks, ~3 minutes
     python benchmarks/bench_icl_decision.py --tasks close_fridge,phone_on_base --models tuned
+    python benchmarks/bench_icl_decision.py --decoder token    # llama-cpp-python's own loop
 
 Prints per decision: the model, task, demos and prompt tokens, the seconds of each phase, and
 whether the reply parsed; then the median LLM and total seconds per model. The first decision
@@ -12,6 +13,7 @@ of a model includes loading it.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -21,6 +23,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from dr_core.data.paths import shipped_library_path  # noqa: E402
+from dr_core.llm.llama_cpp_local import FAST_GREEDY_ENV  # noqa: E402
 from dr_core.methods import METHODS, build_planner, build_predictor, method_view  # noqa: E402
 from dr_core.predictors import PredictorQuery  # noqa: E402
 from dr_core.workspace import BackendConfig, Workspace  # noqa: E402
@@ -35,7 +38,16 @@ def main() -> int:
         "--models", default="tuned,untuned", help="embedded models: tuned, untuned, or a run folder"
     )
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--decoder",
+        choices=("batched", "token"),
+        default="batched",
+        help="greedy decoding several tokens per pass (the default) or a token at a time",
+    )
     args = ap.parse_args()
+    # Read by every llama.cpp client, the planner's worker process included (it inherits it).
+    os.environ[FAST_GREEDY_ENV] = "1" if args.decoder == "batched" else "0"
+    print(f"decoder: {args.decoder}")
     totals: dict[str, list[tuple[float, float]]] = {}
     print("model | task | demos | prompt tokens | plan s | retrieval s | llm s | total s | parsed")
     for model in [m.strip() for m in args.models.split(",") if m.strip()]:

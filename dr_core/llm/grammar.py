@@ -269,6 +269,19 @@ class Automaton:
                 break
         return state
 
+    def forced(self, state: int, limit: int = 512) -> str:
+        """The characters every reply from ``state`` writes next: the run up to the first
+        choice, or to a point where the reply may end (empty when the next character is free)."""
+        out: list[str] = []
+        while len(out) < limit and state != self.DEAD and not self.is_accepting(state):
+            chars = {c for s in self._sets[state] for cs, _ in self._edges[s] for c in cs}
+            if len(chars) != 1:
+                break
+            (ch,) = chars
+            out.append(ch)
+            state = self.step(state, ch)
+        return "".join(out)
+
     def is_accepting(self, state: int) -> bool:
         return state != self.DEAD and self._accept in self._sets[state]
 

@@ -11,6 +11,9 @@ On a 2-core CPU it decodes the embedded SmolLM2 several times faster than transf
   tail of a prompt. On top of that, :class:`PrefixStateCache` keeps a few saved states, so a
   prompt that shares its start with any recent one (the same demos under another query, the
   same prompt under another sampling seed) skips the shared part.
+- Greedy constrained replies are decoded several tokens per forward pass: the tokens the grammar
+  forces and prompt-lookup drafts the model confirms (:mod:`dr_core.llm.llama_greedy`; ~35%
+  less LLM time per ICL decision on 2 cores).
 - Loaded models are cached per process, keyed by file, context size and thread count.
 - :func:`requantize` re-encodes a GGUF once (e.g. Q4_1 -> Q8_0): llama.cpp has fast repacked CPU
   kernels for Q8_0/Q4_0 but not Q4_1, and Q8_0 holds every Q4_1 value almost exactly.
@@ -31,12 +34,16 @@ from pathlib import Path
 from typing import Any
 
 from dr_core.llm.base import BaseClient, ChatMessage, Completion, GenerationSettings
-from dr_core.llm.constraints import OutputConstraint, grammar_processor
+from dr_core.llm.constraints import NumpyGrammarProcessor, OutputConstraint, grammar_processor
 from dr_core.llm.exceptions import BackendUnavailableError, LLMConfigError, LLMError
+from dr_core.llm.llama_greedy import greedy_decode
 from dr_core.llm.logprobs import LogprobRecorder, requested
 
 INSTALL_HINT = "pip install llama-cpp-python (it compiles llama.cpp: a C++ compiler and ~5 minutes)"
 THREADS_ENV = "DR_LLM_THREADS"  # threads per process; the evaluation pool sets it per worker
+# "0" decodes greedy constrained replies a token at a time (llama-cpp-python's loop), e.g. to
+# time the batched decoder against it (benchmarks/bench_icl_decision.py --decoder token).
+FAST_GREEDY_ENV = "DR_FAST_GREEDY"
 
 _LOAD_LOCK = threading.Lock()
 
@@ -91,6 +98,14 @@ def default_threads() -> int:
             raise LLMConfigError(f"{THREADS_ENV} must be an integer >= 1, got {raw!r}")
         return n
     return available_cores()
+
+
+def fast_greedy_default() -> bool:
+    """``DR_FAST_GREEDY`` as a bool (unset: True)."""
+    raw = os.environ.get(FAST_GREEDY_ENV, "").strip()
+    if raw not in ("", "0", "1"):
+        raise LLMConfigError(f"{FAST_GREEDY_ENV} must be 1 or 0, got {raw!r}")
+    return raw != "0"
 
 
 def _close_models() -> None:
@@ -245,6 +260,9 @@ class LlamaCppClient(BaseClient):
         state_cache_mb: memory for saved states (0 keeps only llama.cpp's own last request).
         name_as: the model name in completions and record keys (default: the file path).
         max_attempts: validate-and-retry rounds for constrained requests.
+        fast_greedy: decode greedy constrained replies several tokens per forward pass
+            (:mod:`dr_core.llm.llama_greedy`); False: llama-cpp-python's token-at-a-time loop;
+            None: ``DR_FAST_GREEDY`` (1 or 0), else True.
     """
 
     name = "llama-cpp"
@@ -259,6 +277,7 @@ class LlamaCppClient(BaseClient):
         state_cache_mb: int = 2048,
         name_as: str | None = None,
         max_attempts: int = 3,
+        fast_greedy: bool | None = None,
     ):
         super().__init__(max_attempts=max_attempts)
         if not model:
@@ -277,6 +296,8 @@ class LlamaCppClient(BaseClient):
         self.threads = threads
         self.prefix_cache = prefix_cache
         self.states = PrefixStateCache(state_cache_mb << 20) if prefix_cache and state_cache_mb > 0 else None
+        self.fast_greedy = fast_greedy_default() if fast_greedy is None else bool(fast_greedy)
+        self.last_decode = None  # the fast loop's pass counts of the latest reply, for benchmarks
         self._file: str | None = None
 
     def model_file(self) -> str:
@@ -313,7 +334,6 @@ class LlamaCppClient(BaseClient):
     ) -> Completion:
         if any(m.images for m in messages):
             raise LLMConfigError(f"{self.model!r} is a text model; images need a vision backend")
-        llama_cpp = require_llama_cpp()
         loaded = self.loaded()
         llm = loaded.llm
         t0 = time.perf_counter()
@@ -341,23 +361,10 @@ class LlamaCppClient(BaseClient):
             if requested(settings):  # read the raw scores before the mask (llama.cpp's own
                 # logprobs need logits_all=True: a logits buffer of n_ctx x vocab floats)
                 proc = recorder = LogprobRecorder(requested(settings), len(tokens), proc)
-            procs = llama_cpp.LogitsProcessorList([proc]) if proc is not None else None
-            try:
-                out = llm.create_completion(
-                    tokens,
-                    max_tokens=settings.max_new_tokens,
-                    temperature=settings.temperature,  # 0 = greedy
-                    top_p=settings.top_p,
-                    top_k=0,  # no top-k / min-p cut: the same sampling as the transformers backend
-                    min_p=0.0,
-                    repeat_penalty=1.0,
-                    seed=settings.seed,
-                    stop=list(settings.stop),
-                    logits_processor=procs,
-                )
-            except (RuntimeError, ValueError) as e:
-                llm.reset()  # a half-evaluated context must not be reused
-                raise LLMError(f"{self.model}: generation failed ({type(e).__name__}: {e})") from e
+            if self.fast_greedy and isinstance(proc, NumpyGrammarProcessor) and settings.temperature == 0:
+                out = self._greedy(llm, tokens, proc, settings)
+            else:
+                out = self._sampled(llm, tokens, proc, settings)
             if self.states is not None and reused < len(tokens) - 1:
                 self.states.put(llm.input_ids[: llm.n_tokens].tolist(), llm.save_state())
             logprobs = None
@@ -378,6 +385,60 @@ class LlamaCppClient(BaseClient):
             guided="logits" if constraint is not None else None,
             logprobs=logprobs,
         )
+
+    def _sampled(self, llm: Any, tokens: list[int], proc: Any, settings: GenerationSettings) -> dict:
+        """llama-cpp-python's own loop: sampling, logprobs, and unconstrained replies."""
+        llama_cpp = require_llama_cpp()
+        procs = llama_cpp.LogitsProcessorList([proc]) if proc is not None else None
+        try:
+            return llm.create_completion(
+                tokens,
+                max_tokens=settings.max_new_tokens,
+                temperature=settings.temperature,  # 0 = greedy
+                top_p=settings.top_p,
+                top_k=0,  # no top-k / min-p cut: the same sampling as the transformers backend
+                min_p=0.0,
+                repeat_penalty=1.0,
+                seed=settings.seed,
+                stop=list(settings.stop),
+                logits_processor=procs,
+            )
+        except (RuntimeError, ValueError) as e:
+            llm.reset()  # a half-evaluated context must not be reused
+            raise LLMError(f"{self.model}: generation failed ({type(e).__name__}: {e})") from e
+
+    def _greedy(self, llm: Any, tokens: list[int], proc: Any, settings: GenerationSettings) -> dict:
+        """Greedy constrained decoding, several tokens per pass (:mod:`dr_core.llm.llama_greedy`),
+        in the shape of a ``create_completion`` result."""
+
+        def text_of(ids: Sequence[int]) -> str:
+            return llm.detokenize(list(ids)).decode("utf-8", "replace")
+
+        def stopped(ids: list[int]) -> bool:
+            text = text_of(ids)
+            return any(s in text for s in settings.stop)
+
+        try:
+            r = greedy_decode(
+                llm,
+                tokens,
+                proc,
+                max_new_tokens=settings.max_new_tokens,
+                tokenize=lambda t: llm.tokenize(t.encode("utf-8"), add_bos=False, special=False),
+                stop_check=stopped if settings.stop else None,
+            )
+        except (RuntimeError, ValueError) as e:
+            llm.reset()
+            raise LLMError(f"{self.model}: generation failed ({type(e).__name__}: {e})") from e
+        text = text_of(r.tokens)
+        for s in settings.stop:  # llama-cpp-python leaves the stop string out of the text
+            if s in text:
+                text = text[: text.index(s)]
+        self.last_decode = r
+        return {
+            "choices": [{"text": text, "finish_reason": r.finish_reason}],
+            "usage": {"prompt_tokens": len(tokens), "completion_tokens": len(r.tokens)},
+        }
 
     def _restore_prefix(self, llm: Any, tokens: list[int]) -> int:
         """Load the saved state that shares most of ``tokens``; return the shared length."""

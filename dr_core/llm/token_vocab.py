@@ -26,6 +26,9 @@ def _bytes_to_unicode() -> dict[int, str]:
     return dict(zip(bs, map(chr, cs), strict=True))
 
 
+_ASCII = frozenset(chr(i) for i in range(32, 127)) | {"\n", "\t"}
+
+
 class TokenVocab:
     """The text of every ordinary token of a tokenizer, and a trie of them per alphabet.
 
@@ -60,7 +63,14 @@ class TokenVocab:
         self._tries: dict[frozenset[str], dict] = {}
 
     def trie(self, alphabet: frozenset[str]) -> dict:
-        """Trie of the tokens spelled only with ``alphabet``: {char: node}, ids under key None."""
+        """Trie of the tokens spelled only with ``alphabet``: {char: node}, ids under key None.
+
+        An ASCII alphabet gets the one trie of every ASCII token: a grammar walks it as fast
+        (a character it cannot read ends the branch), and each plan's grammar (other object
+        names, other letters) would otherwise build its own trie, ~0.3 s per request.
+        """
+        if alphabet <= _ASCII:
+            alphabet = _ASCII
         t = self._tries.get(alphabet)
         if t is None:
             t = {}
