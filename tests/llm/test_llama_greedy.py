@@ -94,3 +94,20 @@ def test_the_decoder_switch_is_validated(monkeypatch):
     monkeypatch.setenv(FAST_GREEDY_ENV, "yes")
     with pytest.raises(LLMConfigError, match="DR_FAST_GREEDY must be 1 or 0, got 'yes'"):
         fast_greedy_default()
+
+
+def test_a_stop_string_ends_the_reply_as_in_the_token_at_a_time_loop(llama_embedded):
+    con = SkillActionConstraint(SKILLS, upper=UPPER)
+    settings = GenerationSettings(max_new_tokens=200, temperature=0.0, stop=("\n",))
+    texts = {}
+    try:
+        for fast in (True, False):
+            llama_embedded.fast_greedy = fast
+            # The raw completion: one line does not validate (the grammar wants four).
+            c = llama_embedded._generate(system_user(SYSTEM, QUERY), settings, con)
+            texts[fast] = (c.text, c.finish_reason)
+    finally:
+        llama_embedded.fast_greedy = True
+    assert texts[True] == texts[False]
+    text, finish = texts[True]
+    assert finish == "stop" and text.startswith("Reach[cup]: [") and text.endswith("]") and "\n" not in text
