@@ -362,7 +362,7 @@ class LlamaCppClient(BaseClient):
                 # logprobs need logits_all=True: a logits buffer of n_ctx x vocab floats)
                 proc = recorder = LogprobRecorder(requested(settings), len(tokens), proc)
             if self.fast_greedy and isinstance(proc, NumpyGrammarProcessor) and settings.temperature == 0:
-                out = self._greedy(llm, tokens, proc, settings)
+                out = self._greedy(llm, tokens, reused, proc, settings)
             else:
                 out = self._sampled(llm, tokens, proc, settings)
             if self.states is not None and reused < len(tokens) - 1:
@@ -407,7 +407,9 @@ class LlamaCppClient(BaseClient):
             llm.reset()  # a half-evaluated context must not be reused
             raise LLMError(f"{self.model}: generation failed ({type(e).__name__}: {e})") from e
 
-    def _greedy(self, llm: Any, tokens: list[int], proc: Any, settings: GenerationSettings) -> dict:
+    def _greedy(
+        self, llm: Any, tokens: list[int], cached: int, proc: Any, settings: GenerationSettings
+    ) -> dict:
         """Greedy constrained decoding, several tokens per pass (:mod:`dr_core.llm.llama_greedy`),
         in the shape of a ``create_completion`` result."""
 
@@ -423,6 +425,7 @@ class LlamaCppClient(BaseClient):
                 llm,
                 tokens,
                 proc,
+                cached=cached,
                 max_new_tokens=settings.max_new_tokens,
                 tokenize=lambda t: llm.tokenize(t.encode("utf-8"), add_bos=False, special=False),
                 stop_check=stopped if settings.stop else None,

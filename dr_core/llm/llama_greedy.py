@@ -119,12 +119,10 @@ def _forward(llm: Any, tokens: Sequence[int], *, all_logits: bool) -> np.ndarray
     return np.ctypeslib.as_array(llm._ctx.get_logits(), shape=(rows, llm.n_vocab()))
 
 
-def _prefill(llm: Any, prompt: Sequence[int]) -> np.ndarray:
-    """Evaluate the prompt past what the context already holds; the last token's logits."""
-    m = min(llm.n_tokens, len(prompt))
-    differ = np.flatnonzero(llm.input_ids[:m] != np.asarray(prompt[:m]))
-    n = int(differ[0]) if differ.size else m
-    n = max(0, min(n, len(prompt) - 1))  # the last prompt token is evaluated again for its logits
+def _prefill(llm: Any, prompt: Sequence[int], cached: int) -> np.ndarray:
+    """Evaluate the prompt past the ``cached`` tokens the context already holds; the last
+    token's logits."""
+    n = max(0, min(cached, len(prompt) - 1))  # the last prompt token is evaluated again for its logits
     llm.n_tokens = n
     llm.eval(list(prompt[n:]))
     return np.ctypeslib.as_array(llm._ctx.get_logits_ith(-1), shape=(llm.n_vocab(),))
@@ -135,6 +133,7 @@ def greedy_decode(
     prompt: Sequence[int],
     proc: NumpyGrammarProcessor,
     *,
+    cached: int,
     max_new_tokens: int,
     tokenize: Callable[[str], list[int]],
     lookup: LookupConfig | None = LookupConfig(),
@@ -142,41 +141,48 @@ def greedy_decode(
 ) -> GreedyResult:
     """The greedy reply to ``prompt`` under ``proc``'s grammar (see the module docstring).
 
-    ``llm`` is a ``llama_cpp.Llama`` whose context may hold an earlier request (its shared prefix
-    is kept). ``stop_check(tokens)`` ends the reply early (the caller's stop strings).
+    ``llm`` is a ``llama_cpp.Llama`` whose context holds ``prompt``'s first ``cached`` tokens
+    (from an earlier request). ``stop_check(tokens)`` ends the reply early (the caller's stop
+    strings).
     """
     eos = set(proc.eos)
     runs = _ForcedRuns(proc, tokenize)
     drafter = PromptLookup(lookup) if lookup is not None else None
     room = max(1, llm.n_batch - 1)  # a pass holds at most n_batch tokens
-    prompt = list(prompt)
-    logits = _prefill(llm, prompt)
-    gen: list[int] = []
+    ids = list(prompt)  # the prompt, then the reply as it grows
+    start = len(ids)
+    logits = _prefill(llm, ids, cached)
     passes = forced = drafted = accepted = 0
 
+    def reply() -> list[int]:
+        return ids[start:]
+
+    def left() -> int:
+        return max_new_tokens - (len(ids) - start)
+
     def choose(row: np.ndarray) -> int:
-        return int(np.argmax(proc(prompt + gen, row)))
+        return int(np.argmax(proc(ids, row)))
 
     def result(finish: str) -> GreedyResult:
         llm._ctx.kv_cache_seq_rm(-1, llm.n_tokens, -1)  # no rejected draft left in a saved state
-        return GreedyResult(tuple(gen), finish, passes, forced, drafted, accepted)
+        return GreedyResult(tuple(reply()), finish, passes, forced, drafted, accepted)
 
     while True:
         tid = choose(logits)
         if tid in eos:
             return result("stop")
-        gen.append(tid)
-        if len(gen) >= max_new_tokens:
+        ids.append(tid)
+        if left() <= 0:
             return result("length")
-        if stop_check is not None and stop_check(gen):
+        if stop_check is not None and stop_check(reply()):
             return result("stop")
-        run = list(runs.after(proc.state_of(0, gen)))[: min(room - 1, max_new_tokens - len(gen))]
-        gen.extend(run)
+        run = list(runs.after(proc.state_of(0, reply())))[: min(room - 1, left())]
+        ids.extend(run)
         forced += len(run)
-        if stop_check is not None and run and stop_check(gen):
+        if stop_check is not None and run and stop_check(reply()):
             return result("stop")
-        draft = _valid_draft(proc, gen, drafter.draft(prompt + gen) if drafter else [])
-        draft = draft[: max(0, min(room - 1 - len(run), max_new_tokens - len(gen)))]
+        draft = _valid_draft(proc, reply(), drafter.draft(ids) if drafter else [])
+        draft = draft[: max(0, min(room - 1 - len(run), left()))]
         rows = _forward(llm, [tid, *run, *draft], all_logits=bool(draft))
         passes += 1
         drafted += len(draft)
@@ -186,21 +192,20 @@ def greedy_decode(
         # rows[k] predicts the token after batch position k: the draft's first after the run.
         base = len(run)
         kept = 0
-        for j, d in enumerate(draft):
-            want = choose(rows[base + j])
-            if want != d:
+        for d in draft:
+            if choose(rows[base + kept]) != d:
                 break
-            gen.append(d)
+            ids.append(d)
             kept += 1
-            if len(gen) >= max_new_tokens:
+            if left() <= 0:
                 break
         accepted += kept
         if drafter is not None:
             drafter.update(len(draft), kept)
         llm.n_tokens -= len(draft) - kept  # drop the rejected tail's cache entries
-        if len(gen) >= max_new_tokens:
+        if left() <= 0:
             return result("length")
-        if stop_check is not None and kept and stop_check(gen):
+        if stop_check is not None and kept and stop_check(reply()):
             return result("stop")
         logits = rows[base + kept]
 
