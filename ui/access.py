@@ -56,6 +56,28 @@ class AccessPolicy:
     def _roots_text(self) -> str:
         return ", ".join(str(r) for r in self.data_roots) or "none"
 
+    def with_roots(self, *roots: str | Path) -> AccessPolicy:
+        """This policy with more data roots (folders the operator named some other way, such as
+        ``$DR_RUNS`` for evaluation runs); a folder inside a root already there adds nothing."""
+        new = [Path(r).expanduser().resolve() for r in roots if str(r).strip()]
+        new = [r for r in new if not any(r == o or r.is_relative_to(o) for o in self.data_roots)]
+        return AccessPolicy.make(
+            login=self.login,
+            data_roots=[*self.data_roots, *new],
+            robot_ips=self.robot_ips,
+            llm_urls=self.llm_urls,
+        )
+
+    def folders_note(self) -> str:
+        """Markdown: which folders a path may name, said before anything is tried."""
+        if self.login:
+            return "You are logged in: any folder this server's user may write can be used."
+        roots = ", ".join(f"`{r}`" for r in self.data_roots) or "none"
+        return (
+            f"Without a login this dashboard reads and writes only under {roots}; start it with "
+            f"`--data-root FOLDER` to add one, or with `--auth user:password` to allow any."
+        )
+
     def check_path(self, path: str | Path, what: str) -> Path:
         """``path`` resolved; without a login it must lie under a data root."""
         p = Path(str(path).strip()).expanduser()

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import re
 import sqlite3
+import stat
 import subprocess
 import time
 from collections.abc import Iterator
@@ -116,6 +117,90 @@ def _diff(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
     return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
 
 
+APPLICATION_ID = 0x44527275  # "DRru" in run.db's header: a D&R run database
+_COLUMNS = {  # the tables and columns every run.db holds (see _SCHEMA)
+    "runs": {"id", "created", "config_json", "config_hash", "code_version", "methods_json"},
+    "episodes": {
+        "run",
+        "method",
+        "task",
+        "episode",
+        "seed",
+        "env_seed",
+        "variation",
+        "success",
+        "outcome",
+        "reason",
+        "steps",
+        "trace_json",
+        "wall_s",
+        "code_version",
+        "finished",
+    },
+}
+
+
+def check_run_file(db: Path) -> Path:
+    """``db`` resolved, when it is a regular file whose SQLite side files a reader may write.
+
+    A reader of a WAL database writes its ``-shm`` file (and may create ``-wal``), so a side
+    file that is a link to another file would be written through; SQLite itself refuses a
+    symbolic link there, and this refuses a hard link or anything that is not a plain file."""
+    real = db.resolve()
+    if not real.is_file():
+        raise EvalError(f"{db} is not a regular file, so not a run database (dr eval writes run.db)")
+    for suffix in ("-wal", "-shm"):
+        side = real.with_name(real.name + suffix)
+        try:
+            st = side.lstat()
+        except FileNotFoundError:
+            continue
+        if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
+            raise EvalError(
+                f"{side} is a link or not a plain file; a run database's side files are plain "
+                "files that belong to it alone (remove it if no dr eval is running)"
+            )
+    return real
+
+
+def check_run_schema(conn: sqlite3.Connection, db: Path, *, tables_may_be_in_wal: bool = False) -> None:
+    """Refuse a database that is not a D&R run: another application id, or missing tables.
+    ``tables_may_be_in_wal``: an empty schema passes (``conn`` reads the main file only, and a
+    run being written may hold its first commits in the WAL)."""
+    app_id = int(conn.execute("PRAGMA application_id").fetchone()[0])
+    if app_id not in (0, APPLICATION_ID):  # 0: runs stored before the id was written
+        raise EvalError(
+            f"{db} belongs to another application (SQLite application id {app_id:#x}); "
+            f"a D&R run database has {APPLICATION_ID:#x}. It was left unchanged"
+        )
+    if tables_may_be_in_wal and conn.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()[0] == 0:
+        return
+    for table, wanted in _COLUMNS.items():
+        have = {r[1] for r in conn.execute(f"PRAGMA table_info({table})")}
+        if not wanted <= have:
+            missing = ", ".join(sorted(wanted - have))
+            raise EvalError(
+                f"{db} is an SQLite database but not a D&R run database (table {table} lacks "
+                f"{missing}); dr eval --out DIR makes one. It was left unchanged"
+            )
+
+
+def _peek_schema(real: Path, db: Path) -> None:
+    """Check the schema from the main file alone (SQLite ``immutable``: no lock, no side file),
+    so a foreign WAL database is refused without a ``-shm`` or ``-wal`` made beside it."""
+    try:
+        peek = sqlite3.connect(f"{real.as_uri()}?mode=ro&immutable=1", uri=True)
+    except sqlite3.Error:
+        return  # the locked open that follows reports it
+    try:
+        wal = real.with_name(real.name + "-wal").exists()
+        check_run_schema(peek, db, tables_may_be_in_wal=wal)
+    except sqlite3.DatabaseError:
+        pass  # not a database, or a page torn by a concurrent checkpoint: the locked open decides
+    finally:
+        peek.close()
+
+
 class RunStore:
     """The SQLite store of one run directory (one run per directory)."""
 
@@ -129,29 +214,33 @@ class RunStore:
     def create(
         cls, run_dir: str | Path, config: EvalConfig, methods: list[dict[str, Any]], *, resume: bool = False
     ) -> RunStore:
-        """Start a run in ``run_dir``, or with ``resume`` continue the one there (same config)."""
+        """Start a run in ``run_dir``, or with ``resume`` continue the one there (same config).
+        An existing ``run.db`` is checked read-only first: a file that is not a D&R run database
+        is refused unchanged."""
         run_dir = Path(run_dir)
         db = run_dir / "run.db"
-        if db.exists():
-            store = cls.open(run_dir)
-            old = store.config()
+        if db.exists() and db.stat().st_size > 0:  # zero bytes: a start that died before the schema
+            with cls.open(run_dir) as old_store:
+                old = old_store.config()
+                n = old_store.count()
             if old.config_hash() != config.config_hash():
-                store.close()
                 raise EvalError(
                     f"{run_dir} holds a run with other settings (differ: "
                     f"{', '.join(_diff(old.to_dict(), config.to_dict()))}); pick another --out"
                 )
-            if not resume and store.count():
-                n = store.count()
-                store.close()
+            if not resume and n:
                 raise EvalError(
                     f"{run_dir} already holds {n} finished episode(s) of this run; pass --resume to "
                     "continue it or pick another --out"
                 )
-            return store
+            conn = cls._connect(check_run_file(db))  # the checked file, not what a link names now
+            conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+            row = conn.execute("SELECT id FROM runs ORDER BY id LIMIT 1").fetchone()
+            return cls(run_dir, conn, int(row[0]))
         run_dir.mkdir(parents=True, exist_ok=True)
         conn = cls._connect(db)
         with conn:
+            conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
             cur = conn.execute(
                 "INSERT INTO runs (created, config_json, config_hash, code_version, methods_json) "
                 "VALUES (?, ?, ?, ?, ?)",
@@ -167,16 +256,33 @@ class RunStore:
 
     @classmethod
     def open(cls, run_dir: str | Path) -> RunStore:
-        """An existing run directory (the error says what a run directory holds)."""
+        """An existing run directory, read-only (the error says what a run directory holds).
+
+        Nothing is written to ``run.db``: it is opened with SQLite's ``mode=ro`` and checked to
+        be a D&R run database (its application id and tables) before any row is read."""
         run_dir = Path(run_dir)
         db = run_dir / "run.db"
         if not db.exists():
             raise EvalError(
                 f"{run_dir} is not a run directory (no run.db); start one with `dr eval --out DIR`"
             )
-        conn = cls._connect(db)
-        row = conn.execute("SELECT id FROM runs ORDER BY id LIMIT 1").fetchone()
+        real = check_run_file(db)
+        _peek_schema(real, db)
+        try:
+            conn = sqlite3.connect(f"{real.as_uri()}?mode=ro", uri=True, timeout=30)
+        except sqlite3.Error as e:
+            raise EvalError(f"cannot read {db}: {e}") from None
+        try:
+            check_run_schema(conn, db)
+            row = conn.execute("SELECT id FROM runs ORDER BY id LIMIT 1").fetchone()
+        except sqlite3.Error as e:
+            conn.close()
+            raise EvalError(f"cannot read {db}: {e}") from None
+        except EvalError:
+            conn.close()
+            raise
         if row is None:
+            conn.close()
             raise EvalError(f"{db} holds no run")
         return cls(run_dir, conn, int(row[0]))
 

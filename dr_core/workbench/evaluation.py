@@ -15,19 +15,34 @@ from dr_core.exceptions import DRError
 EPISODE_COLUMNS = ["method", "task", "episode", "seed", "success", "outcome", "steps", "reason"]
 
 
-def runs_root() -> Path:
-    """``$DR_RUNS`` or ``./runs`` (where `dr eval --out runs/NAME` writes)."""
-    return Path(os.environ.get("DR_RUNS", "runs"))
+RUNS_DIR = "runs"  # under the library folder: the default runs folder of the dashboard
+QUICK_RUN = "quick"  # the folder name of the tab's one-episode run
+
+
+def canonical(path: str | Path) -> str:
+    """The one spelling of a folder the tab shows and compares: absolute, resolved, ``~`` expanded.
+    The run dropdown's choices and its value are both made with it."""
+    return str(Path(path).expanduser().resolve())
+
+
+def runs_root(library: str | Path) -> Path:
+    """``$DR_RUNS``, else ``<library>/runs``: a folder the dashboard may write without a login
+    (never the server's working directory, which may be a source checkout)."""
+    env = os.environ.get("DR_RUNS", "").strip()
+    return Path(canonical(env if env else Path(library) / RUNS_DIR))
 
 
 def list_runs(root: str | Path) -> list[str]:
+    """The run folders (holding a run.db) directly in ``root``, spelled by :func:`canonical`."""
     root = Path(root).expanduser()
     if not root.is_dir():
         return []
-    return sorted(str(p) for p in root.iterdir() if (p / "run.db").is_file())
+    return sorted(canonical(p) for p in root.iterdir() if (p / "run.db").is_file())
 
 
-QUICK_RUN = "quick"  # the folder name of the tab's one-episode run
+def quick_run_dir(root: str | Path) -> str:
+    """Where the tab's quick run writes: ``<root>/quick``."""
+    return canonical(Path(root).expanduser() / QUICK_RUN)
 
 
 def quick_run_args(root: str | Path, library: str | Path | None = None) -> list[str]:
@@ -40,7 +55,7 @@ def quick_run_args(root: str | Path, library: str | Path | None = None) -> list[
     args += ["--encoder", "none", "--no-figures", "--resume"]  # --resume: a rerun is a no-op
     if library is not None and not _is_default_library(library):
         args += ["--library", str(Path(library).resolve())]
-    return [*args, "--out", str((Path(root).expanduser() / QUICK_RUN).resolve())]
+    return [*args, "--out", quick_run_dir(root)]
 
 
 def _is_default_library(library: str | Path) -> bool:
@@ -55,17 +70,15 @@ def _is_default_library(library: str | Path) -> bool:
 def quick_run_hint(root: str | Path, library: str | Path | None = None) -> str:
     """Markdown for the tab: where runs are looked for and the command that makes one."""
     runs = list_runs(root)
-    head = (
-        f"{len(runs)} run(s) in `{Path(root).expanduser().resolve()}`."
-        if runs
-        else f"No evaluation runs in `{Path(root).expanduser().resolve()}` yet."
-    )
+    where = canonical(root)
+    head = f"{len(runs)} run(s) in `{where}`." if runs else f"No evaluation runs in `{where}` yet."
     args = quick_run_args(root, library)
     # Three shell lines: the method, the episodes, the folders.
     a, b = args.index("--tasks"), args.index("--library" if "--library" in args else "--out")
     cmd = " \\\n    ".join(shlex.join(part) for part in (["dr", *args[:a]], args[a:b], args[b:]))
     return (
-        f"{head} Make one (a few seconds) with the button, or in a shell:\n\n```\n{cmd}\n```\n\n"
+        f"{head} The button makes one (a few seconds) in `{quick_run_dir(root)}`; or in a shell:"
+        f"\n\n```\n{cmd}\n```\n\n"
         "For the paper's grid drop `--values`, `--planner` and `--encoder`, and use "
         "`--tasks unseen --seeds 3 --episodes 25`."
     )

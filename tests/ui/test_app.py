@@ -243,6 +243,8 @@ def test_quick_evaluation_run_writes_only_where_allowed(client, tmp_path):
     """The Evaluation tab's button writes a run: without a login, only into the server's runs
     folder or under a data root."""
     c, _ = client
-    with pytest.raises(Exception, match="runs folder .* is outside the folders"):
-        c.predict(str(tmp_path / "elsewhere"), api_name="/eval_quick_run")
+    *_, status = c.predict(str(tmp_path / "elsewhere"), api_name="/eval_quick_run")
+    assert status.startswith(
+        f"Quick run not done: runs folder {tmp_path / 'elsewhere'} is outside the folders"
+    )
     assert not (tmp_path / "elsewhere").exists()

@@ -60,3 +60,155 @@ def test_the_empty_tab_hint_is_the_quick_run_command(tmp_path, library_dir):
     from dr_core.cli import build_parser
 
     build_parser().parse_args(args[1:])  # every flag is one `dr eval` has
+
+
+def test_runs_folder_default_is_under_the_library_not_the_working_directory(tmp_path, monkeypatch):
+    """Without $DR_RUNS the dashboard's runs go under the library (a folder it may write), not
+    into the server's working directory (a source checkout when started from one)."""
+    monkeypatch.delenv("DR_RUNS", raising=False)
+    monkeypatch.chdir(tmp_path)
+    library = tmp_path / "lib"
+    assert wb.runs_root(library) == (library / "runs").resolve()
+    monkeypatch.setenv("DR_RUNS", "elsewhere")  # the operator's choice, spelled absolute
+    assert wb.runs_root(library) == (tmp_path / "elsewhere").resolve()
+
+
+def test_run_choices_and_the_quick_runs_folder_are_spelled_alike(tmp_path, monkeypatch):
+    """A relative runs folder gave choices ['runs/quick'] and the value <cwd>/runs/quick, which
+    Gradio refused ("not in the list of choices")."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs" / wb.QUICK_RUN).mkdir(parents=True)
+    (tmp_path / "runs" / wb.QUICK_RUN / "run.db").write_bytes(b"")
+    (tmp_path / "real").mkdir()
+    (tmp_path / "runs" / "linked").symlink_to(tmp_path / "real")
+    (tmp_path / "real" / "run.db").write_bytes(b"")
+    out = wb.quick_run_args("runs")[-1]
+    assert out in wb.list_runs("runs") and out == wb.quick_run_dir("runs")
+    assert wb.list_runs("runs") == [str(tmp_path / "real"), str(tmp_path / "runs" / wb.QUICK_RUN)]
+
+
+def _row():
+    from dr_core.evaluation import EpisodeRow
+
+    return EpisodeRow(
+        method="bs",
+        task="close_drawer",
+        episode=0,
+        seed=0,
+        env_seed=0,
+        variation=0,
+        success=True,
+        outcome="success",
+        reason="",
+        steps=1,
+        wall_s=0.1,
+        trace={},
+    )
+
+
+def _tiny_run(run_dir):
+    from dr_core.evaluation import EvalConfig, RunStore
+
+    cfg = EvalConfig(library="lib", tasks=("close_drawer",), predictor="recompose")
+    with RunStore.create(run_dir, cfg, [{"name": "bs"}]) as store:
+        store.add(_row())
+    return run_dir
+
+
+def _digest(path):
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_a_foreign_sqlite_file_is_refused_unchanged(tmp_path):
+    """Opening a run read another application's database read-write: it added the run tables and
+    switched the file to WAL before saying it "holds no run"."""
+    import sqlite3
+
+    folder = tmp_path / "foreign"
+    folder.mkdir()
+    with sqlite3.connect(folder / "run.db") as c:
+        c.execute("CREATE TABLE secrets (k TEXT, v TEXT)")
+        c.execute("INSERT INTO secrets VALUES ('a', 'b')")
+    c.close()
+    before = _digest(folder / "run.db")
+    with pytest.raises(DRError, match="not a D&R run database .* left unchanged"):
+        wb.run_view(str(folder))
+    with pytest.raises(DRError, match="not a D&R run database"):
+        wb.episode_trace(str(folder), "bs", "close_drawer", 0, 0)
+    assert _digest(folder / "run.db") == before
+    assert sorted(p.name for p in folder.iterdir()) == ["run.db"]  # no -wal/-shm either
+
+    with sqlite3.connect(folder / "other.db") as c:
+        c.execute("PRAGMA application_id = 1234")
+        c.executescript("CREATE TABLE runs (x); CREATE TABLE episodes (y);")
+    c.close()
+    (folder / "run.db").unlink()
+    (folder / "other.db").rename(folder / "run.db")
+    before = _digest(folder / "run.db")
+    with pytest.raises(DRError, match="belongs to another application \\(SQLite application id 0x4d2\\)"):
+        wb.run_view(str(folder))
+    assert _digest(folder / "run.db") == before
+
+    (folder / "run.db").unlink()
+    with sqlite3.connect(folder / "run.db") as c:  # a WAL database: a reader would add -shm, -wal
+        c.execute("PRAGMA journal_mode=WAL")
+        c.execute("CREATE TABLE secrets (k TEXT, v TEXT)")
+    c.close()
+    before = _digest(folder / "run.db")
+    with pytest.raises(DRError, match="not a D&R run database"):
+        wb.run_view(str(folder))
+    assert _digest(folder / "run.db") == before
+    assert sorted(p.name for p in folder.iterdir()) == ["run.db"]
+
+
+def test_a_run_being_written_is_shown(tmp_path):
+    """A run whose first commits are still in its WAL (dr eval running) opens for reading."""
+    from dr_core.evaluation import EvalConfig, RunStore
+
+    cfg = EvalConfig(library="lib", tasks=("close_drawer",), predictor="recompose")
+    with RunStore.create(tmp_path / "run", cfg, []) as writer:
+        assert (tmp_path / "run" / "run.db-wal").stat().st_size > 0
+        with RunStore.open(tmp_path / "run") as reader:
+            assert reader.config() == cfg and reader.count() == 0
+        writer.add(_row())
+        with RunStore.open(tmp_path / "run") as reader:
+            assert reader.count() == 1
+
+
+def test_a_run_is_read_read_only(tmp_path):
+    """Showing a run never writes its database (SQLite mode=ro); a write through it is refused."""
+    import sqlite3
+
+    from dr_core.evaluation import RunStore
+
+    run = _tiny_run(tmp_path / "run")
+    before = _digest(run / "run.db")
+    with RunStore.open(run) as store:
+        assert [r.episode for r in store.rows()] == [0]
+        with pytest.raises(sqlite3.OperationalError, match="readonly"):
+            store._conn.execute("CREATE TABLE x (y)")
+    assert _digest(run / "run.db") == before
+    with sqlite3.connect(run / "run.db") as c:
+        assert c.execute("PRAGMA application_id").fetchone()[0] == 0x44527275  # marks a D&R run
+    c.close()
+
+
+def test_a_side_file_linked_to_another_file_is_refused(tmp_path):
+    """A reader of a WAL database writes its -shm file: hard-linked to another file, that file
+    was overwritten."""
+    import os
+
+    from dr_core.evaluation import RunStore
+
+    run = _tiny_run(tmp_path / "run")
+    for side in ("run.db-wal", "run.db-shm"):
+        (run / side).unlink(missing_ok=True)
+    victim = tmp_path / "victim.txt"
+    victim.write_bytes(b"precious " * 1000)
+    before = _digest(victim)
+    os.link(victim, run / "run.db-shm")
+    with pytest.raises(DRError, match="run.db-shm is a link or not a plain file"):
+        RunStore.open(run)
+    assert _digest(victim) == before

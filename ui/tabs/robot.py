@@ -88,9 +88,10 @@ def build(ctx: UIContext) -> None:
 
     def _import(src_, out_, tasks_):
         policy = policy_of(ctx)  # no login: only folders under the library or a --data-root
-        policy.check_path(src_, "RLBench folder")
-        policy.check_path(out_, "library folder")
-        return importing.import_rlbench_folder(src_, out_, tasks_)[0]
+        # The checked, resolved paths go on: a link swapped in after the check is not followed.
+        src = policy.check_path(src_, "RLBench folder")
+        out = policy.check_path(out_, "library folder")
+        return importing.import_rlbench_folder(str(src), str(out), tasks_)[0]
 
     import_b.click(
         ui_handler(_import),
