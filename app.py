@@ -1,7 +1,7 @@
 """The D&R dashboard: ``python app.py`` serves the shipped library on http://127.0.0.1:7860.
 
-Binding to another address, or enabling real-robot control, requires authentication
-(``--auth user:password`` or the DR_AUTH environment variable).
+Binding to another address, sharing a public link (``--share``), or enabling real-robot
+control, requires authentication (``--auth user:password`` or the DR_AUTH environment variable).
 """
 
 from __future__ import annotations
@@ -37,6 +37,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="an xArm address the dashboard may connect to without a login (repeatable)",
     )
     p.add_argument("--auth", default=os.environ.get("DR_AUTH", ""), help="user:password for the login page")
+    p.add_argument(
+        "--share",
+        action="store_true",
+        help="also serve on a public gradio.live link (needs --auth; GRADIO_SHARE=true asks the same)",
+    )
     p.add_argument("--llm", default="embedded", help="embedded, openai or transformers")
     p.add_argument(
         "--llm-runtime",
@@ -78,9 +83,24 @@ def check_auth(host: str, auth: str) -> tuple[str, str] | None:
     return creds
 
 
+def check_share(share: bool, creds: tuple[str, str] | None) -> bool:
+    """Whether to share a public link: ``--share``, or Gradio's own GRADIO_SHARE=true in the
+    environment, which Gradio would otherwise obey silently. Either needs a login."""
+    from_env = os.environ.get("GRADIO_SHARE", "").strip().lower() == "true"
+    if (share or from_env) and creds is None:
+        asked = "--share" if share else "GRADIO_SHARE=true (set in the environment)"
+        raise SystemExit(
+            f"{asked} opens a public gradio.live link to this dashboard, which anyone could use "
+            "without a login: pass --auth user:password (or set DR_AUTH) as well, or "
+            f"{'drop --share' if share else 'unset GRADIO_SHARE'} and use ssh port forwarding"
+        )
+    return share or from_env
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     creds = check_auth(args.host, args.auth)
+    share = check_share(args.share, creds)
     if args.viser_host and args.viser_host not in ("127.0.0.1", "localhost", "::1") and creds is None:
         raise SystemExit(
             f"--viser-host {args.viser_host} exposes the 3D view to the network: pass --auth "
@@ -109,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     from dr_core.workbench.rollout import RolloutRunner
-    from ui.app import build_app, launch_kwargs
+    from ui.app import build_app, launch_kwargs, wait_until_serving
     from ui.context import UIContext
 
     server = None
@@ -144,8 +164,16 @@ def main(argv: list[str] | None = None) -> int:
         f"{' · login required' if creds else ''}"
     )
     app.launch(
-        server_name=args.host, server_port=args.port, auth=creds, show_error=False, **launch_kwargs(ctx)
+        server_name=args.host,
+        server_port=args.port,
+        auth=creds,
+        show_error=False,
+        prevent_thread_lock=True,
+        **launch_kwargs(ctx, share=share),
     )
+    wait_until_serving(app.local_url)  # instead of Gradio's 3 s self-check (see launch_kwargs)
+    print(f"ready on {app.local_url}{f' · public link {app.share_url}' if app.share_url else ''}", flush=True)
+    app.block_thread()
     return 0
 
 

@@ -13,6 +13,7 @@ import logging
 import os
 import sqlite3
 import threading
+import weakref
 from pathlib import Path
 from typing import Self
 
@@ -29,6 +30,12 @@ from dr_core.skills.labels import Vocabulary, default_vocabulary
 
 log = logging.getLogger("dr.store")
 
+# Every store open in this process: code that opens files to hand them out asks which inodes
+# are their databases (see safe_open.py), since opening and closing one drops SQLite's locks.
+_OPEN_STORES: weakref.WeakSet[StoreBase] = weakref.WeakSet()
+_OPEN_STORES_LOCK = threading.Lock()
+_DB_FILES = (DB_NAME, f"{DB_NAME}-wal", f"{DB_NAME}-shm", f"{DB_NAME}-journal")
+
 
 def _file_id(path: Path) -> tuple[int, int] | None:
     """(device, inode) of ``path``, or None when it is missing."""
@@ -37,6 +44,17 @@ def _file_id(path: Path) -> tuple[int, int] | None:
     except FileNotFoundError:
         return None
     return (st.st_dev, st.st_ino)
+
+
+def open_stores() -> list[StoreBase]:
+    """Every store open in this process."""
+    with _OPEN_STORES_LOCK:
+        return list(_OPEN_STORES)
+
+
+def open_database_ids() -> frozenset[tuple[int, int]]:
+    """(device, inode) of every database file of every store open in this process."""
+    return frozenset().union(*(s.database_file_ids() for s in open_stores()))
 
 
 class StoreBase:
@@ -61,10 +79,20 @@ class StoreBase:
         self._wal_id = _file_id(root / f"{DB_NAME}-wal")
         self._replaced: str | None = None
         self._images_real: str | None = None  # the image folder, resolved once (see images.py)
+        with _OPEN_STORES_LOCK:
+            _OPEN_STORES.add(self)
 
     def close(self) -> None:
+        with _OPEN_STORES_LOCK:
+            _OPEN_STORES.discard(self)
         with self._lock:
             self._conn.close()
+
+    def database_file_ids(self) -> set[tuple[int, int]]:
+        """(device, inode) of library.db and its WAL, shared-memory and journal files: the
+        ones this connection opened and the ones there now."""
+        ids = {self._db_id, self._wal_id} | {_file_id(self.root / name) for name in _DB_FILES}
+        return {i for i in ids if i is not None}
 
     def __enter__(self) -> Self:
         return self

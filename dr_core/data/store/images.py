@@ -6,6 +6,12 @@ at. The full check resolves every path with ``os.path.realpath`` (an ``lstat`` p
 component); a library has tens of thousands of images, so the usual path shape,
 ``images/<demo>/<file>`` with no symlink below the image folder, is checked against one
 listing of its demo folder instead, and everything else still takes the full check.
+
+A stored path whose file is one of an open library's database files (a hard link to
+``library.db`` planted as an image) is never handed out either: whoever opened and closed it in
+this process (the dashboard's file route, an encoder reading pixels) would drop SQLite's locks
+on the database. The listing already holds each entry's inode, so this costs no extra call;
+the check at the moment a file is opened for serving is in safe_open.py.
 """
 
 from __future__ import annotations
@@ -15,12 +21,12 @@ import os
 import stat
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from dr_core.data.records import Demo
-from dr_core.data.store.connection import StoreBase
+from dr_core.data.store.connection import StoreBase, open_database_ids, open_stores
 from dr_core.data.store.errors import _folder_error
 from dr_core.data.store.layout import IMAGES_DIR
 from dr_core.exceptions import LibraryError
@@ -52,38 +58,64 @@ def check_image_format(image_format: str) -> None:
         raise LibraryError(f"unknown image format {image_format!r}; valid: {', '.join(IMAGE_FORMATS)}")
 
 
-def _listing(folder: str) -> dict[str, bool] | None:
-    """Entry name -> is a symlink, for a real folder ({} when it is missing); None when it is a
-    symlink, not a folder or unreadable, which leaves the decision to the full check."""
+_Listing = tuple[int, dict[str, tuple[bool, int]]]  # (device, name -> (is a symlink, inode))
+
+
+def _listing(folder: str) -> _Listing | None:
+    """The folder's device and, per entry name, (is a symlink, inode), for a real folder (no
+    entries when it is missing); None when it is a symlink, not a folder or unreadable, which
+    leaves the decision to the full check."""
     try:
         st = os.lstat(folder)
     except FileNotFoundError:
-        return {}  # realpath of a path under a missing folder is that path: inside
+        return (0, {})  # realpath of a path under a missing folder is that path: inside
     except (OSError, ValueError):
         return None
     if not stat.S_ISDIR(st.st_mode):
         return None
     try:
         with os.scandir(folder) as entries:
-            return {e.name: e.is_symlink() for e in entries}
+            return (st.st_dev, {e.name: (e.is_symlink(), e.inode()) for e in entries})
     except OSError:
         return None
 
 
-def _plain_inside(rel: str, images: str, listings: dict[str, dict[str, bool] | None]) -> str | None:
+def _plain_inside(
+    rel: str, images: str, listings: dict[str, _Listing | None], databases: frozenset[tuple[int, int]]
+) -> str | Literal[False] | None:
     """The resolved path of ``images/<demo>/<file>`` when neither part is a symlink (what
-    realpath would return), else None: the full check decides. ``images`` is the resolved
-    image folder ending in a separator; ``listings`` caches one listing per demo folder."""
+    realpath would return), False when that file is one of ``databases`` (device, inode), else
+    None: the full check decides. ``images`` is the resolved image folder ending in a
+    separator; ``listings`` caches one listing per demo folder."""
     parts = rel.split("/")
     if len(parts) != 3 or parts[0] != IMAGES_DIR or parts[1] in _NOT_A_NAME or parts[2] in _NOT_A_NAME:
         return None
     folder, name = parts[1], parts[2]
     if folder not in listings:
         listings[folder] = _listing(images + folder)
-    entries = listings[folder]
-    if entries is None or entries.get(name, False):  # a missing file resolves to itself
+    listing = listings[folder]
+    if listing is None:
         return None
+    device, entries = listing
+    is_link, inode = entries.get(name, (False, -1))  # a missing file resolves to itself
+    if is_link:
+        return None
+    if (device, inode) in databases:
+        return False
     return images + folder + os.sep + name
+
+
+def open_image_folder_naming(path: str) -> str | None:
+    """The resolved image folder (ending in a separator) of the open library whose image
+    folder ``path`` lies in, as written or resolved; None when it names no such folder."""
+    path = os.path.abspath(path)
+    for store in open_stores():
+        if not isinstance(store, ImageFiles):
+            continue
+        real = store._images_real_dir()
+        if path.startswith(real) or path.startswith(os.path.abspath(store.root / IMAGES_DIR) + os.sep):
+            return real
+    return None
 
 
 class ImageFiles(StoreBase):
@@ -120,18 +152,24 @@ class ImageFiles(StoreBase):
         library's image folder. Demo folders are listed afresh on every call, so a symlink
         planted since the last call is seen."""
         images = self._images_real_dir()
-        listings: dict[str, dict[str, bool] | None] = {}
+        databases = open_database_ids()
+        listings: dict[str, _Listing | None] = {}
         out: list[str | None] = []
         for rel in rels:
             if not isinstance(rel, str) or not rel or "\x00" in rel:
                 out.append(None)
                 continue
-            target = _plain_inside(rel, images, listings)
-            out.append(target if target is not None else self._resolved_inside(rel, images))
+            target = _plain_inside(rel, images, listings, databases)
+            if target is False:
+                self._warn_database(rel)
+                out.append(None)
+            else:
+                out.append(target if target is not None else self._resolved_inside(rel, images, databases))
         return out
 
-    def _resolved_inside(self, rel: str, images: str) -> str | None:
-        """The full check: realpath of the path, kept only when it starts with the image folder."""
+    def _resolved_inside(self, rel: str, images: str, databases: frozenset[tuple[int, int]]) -> str | None:
+        """The full check: realpath of the path, kept only when it starts with the image folder
+        and is not a database file."""
         try:
             target = os.path.realpath(self.root / rel)
         except (OSError, ValueError):
@@ -139,7 +177,21 @@ class ImageFiles(StoreBase):
         if not target.startswith(images):
             log.warning("library %s: image path %r leaves %s; ignored", self.root, rel[:200], images)
             return None
+        try:
+            st = os.stat(target)
+        except (OSError, ValueError):
+            return target  # a missing file inside is still inside (missing_images reports it)
+        if (st.st_dev, st.st_ino) in databases:
+            self._warn_database(rel)
+            return None
         return target
+
+    def _warn_database(self, rel: str) -> None:
+        log.warning(
+            "library %s: image path %r is a database file of an open library (a hard link?); ignored",
+            self.root,
+            rel[:200],
+        )
 
     def _image_inside(self, rel: Any) -> Path | None:
         """A stored image path resolved (symlinks followed), or None when that leaves the
