@@ -18,6 +18,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import numbers
+import reprlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -36,10 +38,76 @@ from dr_core.exceptions import ConfigError
 from dr_core.tomlio import read_toml
 
 MAX_VOXELS = 10_000  # bins per axis; the paper uses 100
+MAX_DEMOS = 1000  # k_sim, k_cov: demos in one prompt; the paper uses 17 + 3
+MAX_BETA = 10.0  # IDF power; the paper uses 0.5
+MAX_GAMMA = 10.0  # coverage length penalty per skill; the paper uses 0.03
+
+
+class _Brief(reprlib.Repr):
+    """A short repr of any value a config file or a caller may hold: huge integers (whose repr
+    raises past 4300 digits) and deep nesting (whose repr recurses) included."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.maxlevel, self.maxlist, self.maxtuple, self.maxdict = 3, 6, 6, 6
+        self.maxstring = self.maxother = self.maxlong = 60
+
+    def repr_int(self, x: int, level: int) -> str:
+        bits = x.bit_length()
+        if bits > 192:
+            return f"{'-' if x < 0 else ''}<an integer of about {int(bits * 0.30103) + 1} digits>"
+        return super().repr_int(x, level)
+
+
+def shown(value: Any) -> str:
+    """``value`` as a message may quote it: short, and with its kind when a bool or text."""
+    text = _Brief().repr(value)
+    if isinstance(value, bool):
+        return f"{text} (a boolean)"
+    if isinstance(value, str):
+        return f"{text} (text)"
+    return text
 
 
 def _is_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool)
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def _finite_in(v: Any, lo: float, hi: float) -> bool:
+    """``v`` is a number (not a bool) in [lo, hi]; never converts a huge int to a float."""
+    if not _is_number(v):
+        return False
+    if isinstance(v, numbers.Integral):
+        return lo <= v <= hi
+    return math.isfinite(v) and lo <= v <= hi
+
+
+def check_real(name: str, value: Any, lo: float, hi: float, default: float) -> float:
+    """``value`` as a float when it is a finite number in [lo, hi]; else :class:`ConfigError`
+    naming ``name``, the range and the default."""
+    if not _finite_in(value, lo, hi):
+        raise ConfigError(
+            f"{name} must be a number in [{lo:g}, {hi:g}], got {shown(value)}; the default is {default:g}"
+        )
+    return float(value)
+
+
+def check_int(name: str, value: Any, lo: int, hi: int, default: int) -> int:
+    """``value`` when it is an integer (not a bool) in lo..hi; else :class:`ConfigError`."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not lo <= value <= hi:
+        raise ConfigError(
+            f"{name} must be an integer >= {lo} and <= {hi}, got {shown(value)}; the default is {default}"
+        )
+    return int(value)
+
+
+def check_bool(name: str, value: Any, default: bool) -> bool:
+    """``value`` when it is true or false (not 0/1, not text); else :class:`ConfigError`."""
+    if not isinstance(value, bool):
+        raise ConfigError(
+            f"{name} must be true or false, got {shown(value)}; the default is {str(default).lower()}"
+        )
+    return value
 
 
 def check_codec_values(*, voxels: Any, rot_step_deg: Any, bounds_min: Any, bounds_max: Any) -> None:
@@ -49,32 +117,24 @@ def check_codec_values(*, voxels: Any, rot_step_deg: Any, bounds_min: Any, bound
         voxels = int(voxels)
     if not (isinstance(voxels, int) and not isinstance(voxels, bool) and 1 <= voxels <= MAX_VOXELS):
         raise ConfigError(
-            f"voxels must be an integer in 1..{MAX_VOXELS} (the paper uses 100), got {voxels!r:.60}"
+            f"voxels must be an integer in 1..{MAX_VOXELS} (the paper uses 100), got {shown(voxels)}"
         )
-    if not (_is_number(rot_step_deg) and math.isfinite(rot_step_deg) and 0.01 <= rot_step_deg <= 360):
+    if not _finite_in(rot_step_deg, 0.01, 360):
         raise ConfigError(
             f"rot_step_deg must be a number of degrees in [0.01, 360] dividing 360 (the paper "
-            f"uses 5), got {rot_step_deg!r:.60}"
+            f"uses 5), got {shown(rot_step_deg)}"
         )
     for name, b in (("bounds_min", bounds_min), ("bounds_max", bounds_max)):
-        if not (
-            isinstance(b, list | tuple)
-            and len(b) == 3
-            and all(_is_number(v) and math.isfinite(v) and abs(v) <= 1e6 for v in b)
-        ):
+        if not (isinstance(b, list | tuple) and len(b) == 3 and all(_finite_in(v, -1e6, 1e6) for v in b)):
             raise ConfigError(
-                f"{name} must be 3 finite numbers in metres (x, y, z), e.g. [-0.3, -0.5, 0.6], got {b!r:.80}"
+                f"{name} must be 3 finite numbers in metres (x, y, z), each within +-1e6, e.g. "
+                f"[-0.3, -0.5, 0.6], got {shown(b)}"
             )
     if not all(hi > lo for lo, hi in zip(bounds_min, bounds_max, strict=True)):
         raise ConfigError(
             "bounds_max must exceed bounds_min on every axis, got "
             f"min={list(bounds_min)} max={list(bounds_max)}"
         )
-
-
-def _check_unit(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and 0.0 <= value <= 1.0):
-        raise ConfigError(f"{name} must be a number in [0, 1], got {value!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -90,16 +150,19 @@ class RetrievalConfig:
     gap_only: bool = True  # coverage Score counts only gap tokens (see retrieval.coverage)
 
     def __post_init__(self) -> None:
-        _check_unit("alpha", self.alpha)
-        _check_unit("lam", self.lam)
-        if not (isinstance(self.beta, int | float) and math.isfinite(self.beta) and self.beta >= 0):
-            raise ConfigError(f"beta must be a finite number >= 0, got {self.beta!r}")
-        if not (isinstance(self.gamma, int | float) and math.isfinite(self.gamma) and self.gamma >= 0):
-            raise ConfigError(f"gamma must be a finite number >= 0, got {self.gamma!r}")
-        for name in ("k_sim", "k_cov"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ConfigError(f"{name} must be an integer >= 0, got {v!r}")
+        # A bool is an int in Python: ``alpha = true`` must not pass as 1.
+        d = {f.name: f.default for f in fields(self)}
+        checked = {
+            "alpha": check_real("[retrieval] alpha", self.alpha, 0.0, 1.0, d["alpha"]),
+            "lam": check_real("[retrieval] lam", self.lam, 0.0, 1.0, d["lam"]),
+            "beta": check_real("[retrieval] beta", self.beta, 0.0, MAX_BETA, d["beta"]),
+            "gamma": check_real("[retrieval] gamma", self.gamma, 0.0, MAX_GAMMA, d["gamma"]),
+            "k_sim": check_int("[retrieval] k_sim", self.k_sim, 0, MAX_DEMOS, d["k_sim"]),
+            "k_cov": check_int("[retrieval] k_cov", self.k_cov, 0, MAX_DEMOS, d["k_cov"]),
+            "gap_only": check_bool("[retrieval] gap_only", self.gap_only, d["gap_only"]),
+        }
+        for name, value in checked.items():
+            object.__setattr__(self, name, value)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -113,6 +176,11 @@ class CodecConfig:
     rotation_rounding: str = "floor"  # floor: the paper's appendix; round: X-ICM's code
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.rotation_rounding, str) and self.rotation_rounding in ROTATION_ROUNDINGS):
+            raise ConfigError(
+                f"[codec] rotation_rounding must be one of {', '.join(ROTATION_ROUNDINGS)}, "
+                f"got {shown(self.rotation_rounding)}"
+            )
         check_codec_values(
             voxels=self.voxels,
             rot_step_deg=self.rot_step_deg,
@@ -157,20 +225,23 @@ class DRConfig:
         unknown = set(data) - set(sections)
         if unknown:
             raise ConfigError(
-                f"unknown config section(s) {sorted(unknown)}; valid sections: {', '.join(sections)}"
+                f"unknown config section(s) {shown(sorted(unknown))}; valid sections: {', '.join(sections)}"
             )
         kwargs = {}
         for name, value in data.items():
             section_type = _section_type(name)
             if not isinstance(value, Mapping):
-                raise ConfigError(f"config section [{name}] must be a table, got {value!r}")
+                raise ConfigError(
+                    f"config section [{name}] must be a table of keys "
+                    f"({', '.join(sorted(f.name for f in fields(section_type)))}), got {shown(value)}"
+                )
             valid = {f.name for f in fields(section_type)}
             if not all(isinstance(k, str) for k in value):
                 raise ConfigError(f"keys of [{name}] must be names; valid keys: {', '.join(sorted(valid))}")
             bad = set(value) - valid
             if bad:
                 raise ConfigError(
-                    f"unknown key(s) {sorted(bad)} in [{name}]; valid keys: {', '.join(sorted(valid))}"
+                    f"unknown key(s) {shown(sorted(bad))} in [{name}]; valid keys: {', '.join(sorted(valid))}"
                 )
             try:
                 kwargs[name] = section_type(**value)
@@ -180,15 +251,13 @@ class DRConfig:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> DRConfig:
-        path = Path(path)
-        if path.is_dir():
-            raise ConfigError(
-                f"the config path {path} is a folder; give a TOML file with [retrieval] and [codec] tables"
-            )
+        """The config of a TOML file; anything wrong with the file or a value in it raises
+        :class:`ConfigError` naming the file and what is wrong."""
+        data = read_toml(path, "config", ConfigError)
         try:
-            return cls.from_dict(read_toml(path, "config", ConfigError))
-        except OSError as e:
-            raise ConfigError(f"cannot read the config file {path}: {e.strerror or e}") from None
+            return cls.from_dict(data)
+        except ConfigError as e:
+            raise ConfigError(f"config file {path}: {e}") from None
 
     def to_toml(self) -> str:
         return tomli_w.dumps(self.to_dict())

@@ -4,9 +4,12 @@ The restricted unpickler refuses code and bounds what a pickle may ask for, but 
 still untrusted input: a bug in numpy, PIL or our own checks should cost one episode, not the
 dashboard. So :class:`ImportSandbox` reads each episode in a ``spawn``-ed child (a fresh
 interpreter: no threads or locks inherited from a server) whose address space is capped with
-``resource.setrlimit(RLIMIT_AS)``; the parent waits at most ``seconds_per_episode`` and kills
-a child that overruns. The child answers in JSON (never pickle: the parent trusts nothing it
-sends), and a replacement child is started for the next episode after a kill or a crash.
+``resource.setrlimit(RLIMIT_AS)``. A child is started, and says it is ready, under its own
+start-up limit before an episode's clock starts; from then the parent waits at most
+``seconds_per_episode`` in all for the episode and kills a child that overruns, so no episode
+runs longer than that limit, first in a fresh child or not. The child answers in JSON (never
+pickle: the parent trusts nothing it sends), and a replacement child is started for the next
+episode after a kill or a crash; an episode is never sent twice.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from dr_core.data.records import Demo
 from dr_core.importers.exceptions import RLBenchImportError
 
 _MAX_REPLY_BYTES = 256 * 1024**2  # one episode's Demo as JSON is a few hundred kB
+_READY = b'{"ready": true}'  # the child's first message, once its imports and limits are set
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -32,8 +36,10 @@ class SandboxLimits:
     Args:
         memory_bytes: address space the child may map beyond what it holds once started
             (its interpreter, numpy, scipy, PIL); an episode asking for more fails alone.
-        seconds_per_episode: wall-clock time for one episode before the child is killed.
-        start_timeout_s: time for the child to start (import numpy, scipy and dr_core).
+        seconds_per_episode: wall-clock time for one episode in all, from sending it to the
+            child to its answer; the child is killed when it runs over.
+        start_timeout_s: time for a child to start (import numpy, scipy and dr_core), waited
+            for before an episode is sent and never counted in an episode's time.
     """
 
     memory_bytes: int = 2 * 1024**3
@@ -82,6 +88,7 @@ def _child_main(conn: Any, config: Any, memory_bytes: int) -> None:
     if hard != resource.RLIM_INFINITY:
         limit = min(limit, hard)
     resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+    conn.send_bytes(_READY)
     while True:
         try:
             raw = conn.recv_bytes()
@@ -136,6 +143,7 @@ class ImportSandbox:
         self._proc: Any = None
         self._conn: Any = None
         self._ctx = multiprocessing.get_context("spawn")
+        self.starts = 0  # children started so far (one more after each kill or crash)
 
     def __enter__(self) -> ImportSandbox:
         return self
@@ -144,6 +152,7 @@ class ImportSandbox:
         self.close()
 
     def _start(self) -> None:
+        """Start a child and wait (``start_timeout_s`` at most) until it says it is ready."""
         parent, child = self._ctx.Pipe(duplex=True)
         proc = self._ctx.Process(
             target=_child_main,
@@ -154,6 +163,21 @@ class ImportSandbox:
         proc.start()
         child.close()
         self._proc, self._conn = proc, parent
+        self.starts += 1
+        start = time.perf_counter()
+        try:
+            answered = parent.poll(self.limits.start_timeout_s)
+            if answered and parent.recv_bytes(1024) == _READY:
+                return
+        except (EOFError, OSError):
+            answered = True
+        if answered:  # closed the pipe or said something else: it died starting
+            raise self._died("starting")
+        self._kill()
+        raise RLBenchImportError(
+            f"the import process did not start within {self.limits.start_timeout_s:g} s (its start-up "
+            f"limit; waited {time.perf_counter() - start:.1f} s); the machine may be overloaded; skipped"
+        )
 
     def _kill(self) -> None:
         if self._proc is not None:
@@ -186,9 +210,10 @@ class ImportSandbox:
         return None
 
     def import_episode(self, ref: Any) -> tuple[Demo, list[str]]:
-        """Import one :class:`~dr_core.importers.rlbench.EpisodeRef` in the child."""
-        fresh = self._proc is None
-        if fresh:
+        """Import one :class:`~dr_core.importers.rlbench.EpisodeRef` in the child, in at most
+        ``seconds_per_episode`` once a child is ready."""
+        self.last = None
+        if self._proc is None:
             self._start()
         msg = {
             "path": str(ref.path),
@@ -197,22 +222,23 @@ class ImportSandbox:
             "variation": ref.variation,
             "root": str(ref.root) if getattr(ref, "root", None) else None,
         }
+        limit = self.limits.seconds_per_episode
         start = time.perf_counter()
-        wait = self.limits.seconds_per_episode + (self.limits.start_timeout_s if fresh else 0.0)
         try:
             self._conn.send_bytes(json.dumps(msg).encode("utf-8"))
-            ready = self._conn.poll(wait)
+            ready = self._conn.poll(limit)
         except OSError:
             ready = False
         if not ready:
             peak = self._peak_of_running_child()
             alive = self._proc.is_alive()
             self._kill()
-            self.last = SandboxResult(seconds=time.perf_counter() - start, peak_rss_bytes=peak)
+            spent = time.perf_counter() - start
+            self.last = SandboxResult(seconds=spent, peak_rss_bytes=peak)
             if alive:
                 raise RLBenchImportError(
-                    f"reading the episode took longer than {self.limits.seconds_per_episode:g} s "
-                    "(the import's time limit per episode); stopped and skipped"
+                    f"reading the episode took longer than {limit:g} s, the import's time limit per "
+                    f"episode (stopped after {spent:.1f} s); skipped"
                 )
             raise self._died()
         try:
@@ -238,7 +264,7 @@ class ImportSandbox:
             ) from None
         return demo, [str(w) for w in reply.get("warnings", [])]
 
-    def _died(self) -> RLBenchImportError:
+    def _died(self, doing: str = "reading the episode") -> RLBenchImportError:
         code = None
         if self._proc is not None:
             self._proc.join(5)
@@ -246,6 +272,6 @@ class ImportSandbox:
         self._kill()
         how = f"signal {-code}" if isinstance(code, int) and code < 0 else f"exit code {code}"
         return RLBenchImportError(
-            f"the import process died reading the episode ({how}), e.g. over its memory limit of "
+            f"the import process died {doing} ({how}), e.g. over its memory limit of "
             f"{self.limits.memory_bytes / 1024**3:.1f} GiB; skipped"
         )

@@ -6,7 +6,7 @@ with its kind and position, so a user can see exactly why a prompt led to a bad 
 
 Issue kinds (errors make ``ok`` False; warnings do not):
 - errors: ``no_list``, ``wrong_arity``, ``not_integer``, ``out_of_range``, ``unclosed_list``,
-  ``too_many``
+  ``too_many``, ``too_long`` (a reply over :data:`MAX_REPLY_CHARS`, refused unread)
 - warnings: ``prose`` (text besides the lists), ``skill_label`` (the model echoed a label such
   as ``Grasp[cup]``; the system prompt asks for actions only), ``plan_mismatch`` (the number
   of actions differs from the number of plan skills, when the plan is known: one action per
@@ -16,17 +16,31 @@ Issue kinds (errors make ``ok`` False; warnings do not):
 from __future__ import annotations
 
 import re
+import unicodedata
 from dataclasses import dataclass, replace
 from typing import Any
 
 from dr_core.actions import ActionCodec
 from dr_core.data.records import DiscreteAction
 
-ERROR_KINDS = ("no_list", "wrong_arity", "not_integer", "out_of_range", "unclosed_list", "too_many")
+ERROR_KINDS = (
+    "no_list",
+    "wrong_arity",
+    "not_integer",
+    "out_of_range",
+    "unclosed_list",
+    "too_many",
+    "too_long",
+)
 WARNING_KINDS = ("prose", "skill_label", "plan_mismatch")
 
+# A reply the grammar allows is a few kB (25 actions of 7 short ints); anything far longer is
+# an unconstrained server or a degenerate model, and is refused before it is scanned.
+MAX_REPLY_CHARS = 65_536
+
 _INNER = re.compile(r"\[([^\[\]]*)\]")
-_INT = re.compile(r"^[+-]?\d+$")
+# Python's \d and int() also take other scripts' digits ('٣' is 3); a bin is written in 0-9.
+_INT = re.compile(r"[+-]?[0-9]+", re.ASCII)
 # A bin index has at most a few digits; longer numbers are out of range without converting
 # them (int() of thousands of digits is slow, and refused past 4300 digits).
 _MAX_DIGITS = 9
@@ -121,6 +135,29 @@ def _label_before(reply: str, start: int) -> int | None:
     return i if i < end else None
 
 
+def too_long(reply: str) -> ParseIssue | None:
+    """The ``too_long`` error of a reply over :data:`MAX_REPLY_CHARS`, else None."""
+    if len(reply) <= MAX_REPLY_CHARS:
+        return None
+    return ParseIssue(
+        kind="too_long",
+        message=f"reply is {len(reply):,} characters; the parser reads at most {MAX_REPLY_CHARS:,} "
+        "(a reply of actions is a few thousand), so none of it was read",
+        span=(0, len(reply)),
+        text=reply[:_SHOWN],
+    )
+
+
+def non_ascii_digit(text: str, offset: int = 0) -> str | None:
+    """A note naming the first digit of another script in ``text`` and its position in the reply
+    (``text`` starts at character ``offset``), or None when every digit is 0-9."""
+    for k, ch in enumerate(text):
+        if ch.isdecimal() and not ch.isascii():
+            name = unicodedata.name(ch, "a digit")
+            return f"{ch!r} (U+{ord(ch):04X} {name}) at character {offset + k} is not one of the digits 0-9"
+    return None
+
+
 def _to_int(x: str) -> int | None:
     """The integer of a checked digit string, or None when it has too many digits."""
     return int(x) if len(x.lstrip("+-")) <= _MAX_DIGITS else None
@@ -158,6 +195,9 @@ def parse_actions(
     codec = codec or ActionCodec()
     upper = codec.upper
     reply = reply if isinstance(reply, str) else str(reply)
+    refused = too_long(reply)
+    if refused is not None:
+        return ParseResult(reply=reply, actions=(), issues=(refused,))
     actions: list[DiscreteAction] = []
     issues: list[ParseIssue] = []
     covered: list[tuple[int, int]] = []
@@ -196,13 +236,14 @@ def parse_actions(
                 )
             )
             continue
-        bad = [x for x in items if not _INT.match(x)]
+        bad = [x for x in items if not _INT.fullmatch(x)]
         if bad:
+            digit = non_ascii_digit(text, m.start())
             issues.append(
                 ParseIssue(
                     kind="not_integer",
                     message=f"{shown}: {_short(', '.join(repr(b) for b in bad))} "
-                    "not an integer; every value must be an integer bin",
+                    "not an integer; every value must be an integer bin" + (f" ({digit})" if digit else ""),
                     span=span,
                     text=text,
                 )

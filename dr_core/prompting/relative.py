@@ -18,14 +18,14 @@ same skill, and :func:`absolute_actions` puts the positions back in the query's 
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from dr_core.actions import ActionCodec
 from dr_core.data.records import Demo, DiscreteAction
-from dr_core.prompting.parser import ParseIssue, ParseResult
+from dr_core.prompting.parser import ParseIssue, ParseResult, non_ascii_digit, too_long
 from dr_core.skills import SkillLabel, default_vocabulary
 from dr_core.skills.labels import as_label
 
@@ -145,20 +145,85 @@ def longest_reply(plan: Sequence[SkillLabel | str], codec: ActionCodec) -> str:
     return "\n".join(step_line(str(s), widest) for s in plan)
 
 
-_LINE = re.compile(r"(?m)^[ \t]*(?P<label>[^:\n\[]+(?:\[[^\]\n]*\])?)[ \t]*:[ \t]*(?P<list>\[[^\[\]\n]*\]?)")
+@dataclass(frozen=True)
+class ReplyLine:
+    """One ``Label: [v, ...]`` line found in a reply (``body`` lacks the ']' when unclosed)."""
+
+    start: int  # offsets of the match in the reply: from the line's start to the list's end
+    end: int
+    label: str
+    body: str
+
+
+_BLANKS = re.compile(r"[ \t]*")  # one greedy class from a fixed start: nothing to backtrack
+
+
+def _skip_blanks(reply: str, i: int, end: int) -> int:
+    return _BLANKS.match(reply, i, end).end()  # type: ignore[union-attr]
+
+
+def _scan_line(reply: str, a: int, b: int) -> ReplyLine | None:
+    """The ``Label: [...`` at the start of ``reply[a:b]`` (one line), or None.
+
+    The grammar: a label of characters other than ':' and '[' (optionally one ``[...]`` group,
+    as in ``Grasp[cup]``), blanks, ':', blanks, then a list up to its ']' or the next '['.
+    Each step moves forward, so a line costs time linear in its length whatever its blanks.
+    """
+    colon, bracket = reply.find(":", a, b), reply.find("[", a, b)
+    j = min((x for x in (colon, bracket) if x >= 0), default=-1)
+    if j <= a:  # no ':' or '[', or nothing before it: no label
+        return None
+    if j == bracket:
+        close = reply.find("]", j + 1, b)
+        if close < 0:
+            return None
+        j = close + 1
+    label_end = j
+    j = _skip_blanks(reply, j, b)
+    if j >= b or reply[j] != ":":
+        return None
+    j = _skip_blanks(reply, j + 1, b)
+    if j >= b or reply[j] != "[":
+        return None
+    close, reopen = reply.find("]", j + 1, b), reply.find("[", j + 1, b)
+    if close >= 0 and (reopen < 0 or close < reopen):
+        stop = close + 1
+    else:
+        stop = reopen if reopen >= 0 else b
+    return ReplyLine(start=a, end=stop, label=reply[a:label_end].strip(), body=reply[j:stop])
+
+
+def reply_lines(reply: str) -> Iterator[ReplyLine]:
+    """Every ``Label: [...]`` line of ``reply`` in order, at most one per line; linear time."""
+    a = 0
+    while a <= len(reply):
+        nl = reply.find("\n", a)
+        b = len(reply) if nl < 0 else nl
+        line = _scan_line(reply, a, b)
+        if line is not None:
+            yield line
+        a = b + 1
+
+
+# A relative value: a sign and at most 9 ASCII digits (a larger one is no bin or offset).
+_VALUE = re.compile(r"[+-]?[0-9]{1,9}", re.ASCII)
 
 
 def parse_relative(reply: str, plan: Sequence[SkillLabel | str], codec: ActionCodec) -> ParseResult:
     """The relative actions of a ``Skill: [...]`` reply, one per plan skill in order, and a report
     of every line that is not one (the same issue kinds as :func:`~dr_core.prompting.parse_actions`,
-    ``out_of_range`` naming the relative ranges)."""
+    ``out_of_range`` naming the relative ranges). A reply over
+    :data:`~dr_core.prompting.parser.MAX_REPLY_CHARS` is refused unread (``too_long``)."""
+    refused = too_long(reply)
+    if refused is not None:
+        return ParseResult(reply=reply, actions=(), issues=(refused,))
     bounds = offset_bounds(codec)
     want = [str(s) for s in plan]
     actions: list[DiscreteAction] = []
     issues: list[ParseIssue] = []
-    for m in _LINE.finditer(reply):
-        span, text = (m.start(), m.end()), m.group(0).strip()
-        body = m.group("list")
+    for line in reply_lines(reply):
+        span, text = (line.start, line.end), reply[line.start : line.end].strip()
+        body = line.body
         if not body.endswith("]"):
             issues.append(
                 ParseIssue(
@@ -169,7 +234,7 @@ def parse_relative(reply: str, plan: Sequence[SkillLabel | str], codec: ActionCo
                 )
             )
             continue
-        label = m.group("label").strip()
+        label = line.label
         k = len(actions)
         if k < len(want) and label != want[k]:
             issues.append(
@@ -191,11 +256,13 @@ def parse_relative(reply: str, plan: Sequence[SkillLabel | str], codec: ActionCo
                 )
             )
             continue
-        if not all(re.fullmatch(r"[+-]?\d{1,9}", x) for x in items):
+        if not all(_VALUE.fullmatch(x) for x in items):
+            digit = non_ascii_digit(body, line.end - len(body))
             issues.append(
                 ParseIssue(
                     kind="not_integer",
-                    message=f"{text[:60]!r}: every value must be an integer",
+                    message=f"{text[:60]!r}: every value must be an integer of at most 9 digits"
+                    + (f" ({digit})" if digit else ""),
                     span=span,
                     text=text,
                 )

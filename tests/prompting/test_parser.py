@@ -89,3 +89,31 @@ def test_any_valid_list_parses_exactly(actions, sep):
     reply = "[" + sep.join("[" + ", ".join(map(str, a)) + "]" for a in actions) + "]"
     r = parse_actions(reply)
     assert r.ok and r.actions == tuple(actions)
+
+
+OTHER_DIGITS = ["٣", "３", "३", "𝟑", "߃"]  # Arabic-Indic, fullwidth, Devanagari, maths, NKo: all "3"
+
+
+@given(st.sampled_from(OTHER_DIGITS), st.integers(0, 6))
+def test_digits_of_other_scripts_are_refused_by_name_and_position(digit, k):
+    values = ["1"] * 7
+    values[k] = f"1{digit}"
+    reply = "[" + ", ".join(values) + "]"
+    r = parse_actions(reply)
+    assert r.actions == () and kinds(r) == ["not_integer"]
+    message = r.issues[0].message
+    assert f"{digit!r} (U+{ord(digit):04X} " in message
+    assert f"at character {reply.index(digit)} is not one of the digits 0-9" in message
+
+
+def test_a_reply_over_the_size_cap_is_refused_unread():
+    from dr_core.prompting.parser import MAX_REPLY_CHARS
+
+    action = "[1, 2, 3, 4, 5, 6, 0]"
+    at_cap = action + " " * (MAX_REPLY_CHARS - len(action))
+    assert parse_actions(at_cap).actions == ((1, 2, 3, 4, 5, 6, 0),)
+    r = parse_actions(action + " " * 1_048_576)
+    assert r.actions == () and kinds(r) == ["too_long"] and not r.ok
+    assert r.issues[0].message.startswith(
+        f"reply is {1_048_576 + len(action):,} characters; the parser reads at most 65,536"
+    )

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dr_core.actions import ActionCodec
 from dr_core.llm.constraints import SkillActionConstraint
 from dr_core.llm.exceptions import ConstraintViolation, LLMConfigError
 from dr_core.prompting import PromptExample, PromptQuery, build_prompt
-from dr_core.prompting.relative import PREVIOUS, absolute_actions, demo_steps, parse_relative
+from dr_core.prompting.relative import PREVIOUS, absolute_actions, demo_steps, parse_relative, reply_lines
 
 CODEC = ActionCodec()
 PLAN = ("Reach[red_block]", "Grasp[red_block]", "Move[red_block, bin]", "Release[red_block]")
@@ -112,3 +116,84 @@ def test_parser_reports_each_bad_line():
     assert "plan_mismatch" in kinds
     assert "ipitch=99 (valid 0..71)" in next(i.message for i in r.issues if i.kind == "out_of_range")
     assert [i.kind for i in parse_relative("no actions here", PLAN, CODEC).issues] == ["no_list"]
+
+
+GOOD = "Reach[red_block]: [0, -3, 12, 0, 36, 18, 1]"
+ACTION = (0, -3, 12, 0, 36, 18, 1)
+SPACES = " " * 4000
+
+
+@pytest.mark.parametrize(
+    "reply, actions, kinds",
+    [
+        (SPACES, (), ["no_list"]),
+        ("\t" * 4000, (), ["no_list"]),
+        (SPACES + "\n" + SPACES, (), ["no_list"]),
+        (SPACES + GOOD, (ACTION,), []),
+        (GOOD + SPACES, (ACTION,), []),
+        ("Reach[red_block]:" + SPACES + "[0, -3, 12, 0, 36, 18, 1]", (ACTION,), []),
+        ("Reach[red_block]" + SPACES + ": [0, -3, 12, 0, 36, 18, 1]", (ACTION,), []),
+        ("Reach[red_block]: [" + SPACES + "0, -3, 12, 0, 36, 18, 1" + SPACES + "]", (ACTION,), []),
+        (SPACES + "\n" + GOOD + "\n" + "\t " * 2000, (ACTION,), []),
+        ("Reach[red_block]: [0, -3" + SPACES, (), ["unclosed_list"]),
+        ("Reach" + SPACES + "red_block:" + SPACES, (), ["no_list"]),
+        (SPACES + ":" + SPACES + "[" + SPACES, (), ["unclosed_list"]),
+    ],
+    ids=lambda v: repr(v)[:40] if isinstance(v, str) else None,
+)
+def test_runs_of_whitespace_parse_correctly(reply, actions, kinds):
+    r = parse_relative(reply, PLAN[:1], CODEC)
+    assert r.actions == actions and [i.kind for i in r.issues] == kinds
+
+
+def test_a_reply_over_the_size_cap_is_refused_and_one_at_the_cap_parses():
+    from dr_core.prompting.parser import MAX_REPLY_CHARS
+
+    r = parse_relative(GOOD + " " * (1_048_576 - len(GOOD)), PLAN[:1], CODEC)
+    assert r.actions == () and [i.kind for i in r.issues] == ["too_long"] and not r.ok
+    assert r.issues[0].message.startswith("reply is 1,048,576 characters; the parser reads at most 65,536")
+    at_cap = GOOD + " " * (MAX_REPLY_CHARS - len(GOOD))
+    assert parse_relative(at_cap, PLAN[:1], CODEC).actions == (ACTION,)
+
+
+@pytest.mark.parametrize("digit", ["٣", "３", "३"])
+def test_digits_of_other_scripts_are_refused(digit):
+    reply = f"Reach[red_block]: [0, -{digit}, 12, 0, 36, 18, 1]"
+    r = parse_relative(reply, PLAN[:1], CODEC)
+    assert r.actions == () and [i.kind for i in r.issues] == ["not_integer"]
+    assert f"{digit!r} (U+{ord(digit):04X} " in r.issues[0].message
+    assert f"at character {reply.index(digit)} is not one of the digits 0-9" in r.issues[0].message
+
+
+# The line grammar as a regular expression: exact, but cubic in a run of blanks, so used here
+# only as a reference on short replies.
+_REFERENCE = re.compile(
+    r"(?m)^[ \t]*(?P<label>[^:\n\[]+(?:\[[^\]\n]*\])?)[ \t]*:[ \t]*(?P<list>\[[^\[\]\n]*\]?)"
+)
+
+
+@settings(max_examples=400, deadline=None, database=None)
+@given(st.text(alphabet=" \t\n:[],R1-x", max_size=40))
+def test_the_line_scanner_matches_the_reference_grammar(reply):
+    got = [(x.start, x.end, x.label, x.body) for x in reply_lines(reply)]
+    want = [
+        (m.start(), m.end(), m.group("label").strip(), m.group("list")) for m in _REFERENCE.finditer(reply)
+    ]
+    assert got == want
+
+
+blanks = st.text(alphabet=" \t", max_size=3000)
+relative_action = st.tuples(*[st.integers(-99, 99)] * 3, *[st.integers(0, 71)] * 3, st.integers(0, 1))
+
+
+@settings(max_examples=40, deadline=None, database=None)
+@given(st.lists(relative_action, min_size=1, max_size=4), st.data())
+def test_any_blank_padding_parses_exactly(actions, data):
+    plan = PLAN[: len(actions)]
+    lines = []
+    for skill, action in zip(plan, actions, strict=False):
+        pad = [data.draw(blanks) for _ in range(4)]
+        values = ("," + data.draw(blanks)).join(str(v) for v in action)
+        lines.append(f"{pad[0]}{skill}{pad[1]}:{pad[2]}[{pad[3]}{values}{pad[3]}]{pad[0]}")
+    r = parse_relative("\n".join(lines), plan, CODEC)
+    assert r.actions == tuple(actions) and r.issues == ()

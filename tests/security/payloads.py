@@ -128,3 +128,17 @@ _ARRAY_240MB = call(
 CHILD_ONLY: dict[str, tuple[bytes, str]] = {
     "arrays_within_caps": (PROTO2 + MARK + _ARRAY_240MB * 10 + b"l" + STOP, "10 x 240 MB arrays: 2.4 GB"),
 }
+
+
+def cpu_bomb(calls: int = 20_000) -> bytes:
+    """``set(range(10**6))`` built and dropped ``calls`` times: every call within the caps, the
+    memory flat, and minutes of CPU in all (6 bytes a call); only the import's time limit stops it."""
+    out = PROTO2 + glob("builtins", "set") + b"q\x01" + call(glob("builtins", "range"), long(10**6))
+    out += b"q\x02" + b"0" + b"0"  # memoise set and range(10**6), clear the stack
+    return out + b"h\x01h\x02\x85R0" * calls + NONE + STOP  # get, get, TUPLE1, REDUCE, POP
+
+
+# Within every cap and the child's memory limit, but endless: only the time limit stops them.
+CPU_BOMBS: dict[str, tuple[bytes, str]] = {
+    "set_of_range_rebuilt": (cpu_bomb(), "20,000 sets of 10**6 ints, one after another: minutes of CPU"),
+}

@@ -19,13 +19,14 @@ from hypothesis import strategies as st
 
 from dr_core.config import DRConfig
 from dr_core.data.store import LibraryMetadata, LibraryStore
-from dr_core.exceptions import DRError
+from dr_core.exceptions import ConfigError, DRError
 from dr_core.importers.rlbench import find_episodes, import_episode
 from dr_core.importers.rlbench_pickle import RLBenchDemo, RLBenchObservation, dumps_rlbench, safe_loads
 from dr_core.prompting import parse_actions
 from dr_core.workbench.robot import parse_actions_text
 from tests.rlbench_fixture import write_dataset
 from tests.security.conftest import make_library
+from tests.security.toml_mutations import mutated_toml
 
 FUZZ = settings(
     max_examples=150,
@@ -85,10 +86,18 @@ def _near_config():
     return st.fixed_dictionaries({}, optional={"codec": codec, "retrieval": retrieval}) | json_values
 
 
+def only_config_errors(fn, *args):
+    """A config either loads or is refused with a one-line ConfigError; nothing else escapes."""
+    try:
+        fn(*args)
+    except ConfigError as e:
+        assert "\n" not in str(e) and len(str(e)) < 600, str(e)[:300]
+
+
 @FUZZ
 @given(_near_config())
 def test_config_dicts(data):
-    only_dr_errors(DRConfig.from_dict, data)
+    only_config_errors(DRConfig.from_dict, data)
 
 
 @FEW
@@ -99,7 +108,16 @@ def test_config_dicts(data):
 def test_config_toml_text(tmp_path, text):
     p = tmp_path / "c.toml"
     p.write_bytes(text.encode("utf-8", "surrogatepass"))  # lone surrogates: not UTF-8
-    only_dr_errors(DRConfig.from_toml, p)
+    only_config_errors(DRConfig.from_toml, p)
+
+
+@FEW
+@given(st.integers(0, 2**32 - 1))
+def test_mutated_config_files(tmp_path, seed):
+    """Mutations of the default config (hostile values, deep nesting, huge integers, junk)."""
+    p = tmp_path / "c.toml"
+    p.write_bytes(mutated_toml(seed))
+    only_config_errors(DRConfig.from_toml, p)
 
 
 def _near_metadata():

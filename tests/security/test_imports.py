@@ -92,7 +92,8 @@ def test_the_child_memory_limit_contains_what_the_checks_allow(tmp_path):
 def test_an_episode_over_the_time_limit_is_killed_and_skipped(tmp_path):
     root = _dataset(tmp_path, episodes=2)
     report = import_rlbench(root, sandbox=SandboxLimits(seconds_per_episode=0.001, start_timeout_s=120))
-    assert [e.episode for e in report.errors] == [1]
+    # The child's start-up has its own limit: the first episode gets 0.001 s like the others.
+    assert [e.episode for e in report.errors] == [0, 1]
     assert "took longer than 0.001 s" in report.errors[0].message
 
 
