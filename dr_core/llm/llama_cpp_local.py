@@ -14,7 +14,10 @@ On a 2-core CPU it decodes the embedded SmolLM2 several times faster than transf
 - Greedy constrained replies are decoded several tokens per forward pass: the tokens the grammar
   forces and prompt-lookup drafts the model confirms (:mod:`dr_core.llm.llama_greedy`; ~35%
   less LLM time per ICL decision on 2 cores).
-- Loaded models are cached per process, keyed by file, context size and thread count.
+- Loaded models are cached per process, keyed by file and context size.
+- Threads: OpenMP threads that sleep instead of spinning while they wait, and a thread count
+  decided per request (:mod:`dr_core.llm.threads`); on a busy machine, spinning threads on all
+  cores decoded 15-50x slower.
 - :func:`requantize` re-encodes a GGUF once (e.g. Q4_1 -> Q8_0): llama.cpp has fast repacked CPU
   kernels for Q8_0/Q4_0 but not Q4_1, and Q8_0 holds every Q4_1 value almost exactly.
 """
@@ -22,6 +25,7 @@ On a 2-core CPU it decodes the embedded SmolLM2 several times faster than transf
 from __future__ import annotations
 
 import atexit
+import logging
 import os
 import sys
 import threading
@@ -38,14 +42,26 @@ from dr_core.llm.constraints import NumpyGrammarProcessor, OutputConstraint, gra
 from dr_core.llm.exceptions import BackendUnavailableError, LLMConfigError, LLMError
 from dr_core.llm.llama_greedy import greedy_decode
 from dr_core.llm.logprobs import LogprobRecorder, requested
+from dr_core.llm.threads import (
+    OPENMP_ENV,
+    THREADS_ENV,
+    CoreLoad,
+    ThreadChoice,
+    apply_openmp_env,
+    available_cores,
+    decide_threads,
+    thread_mode,
+)
+
+__all__ = ["THREADS_ENV", "available_cores"]  # re-exported: the evaluation pool splits cores with them
 
 INSTALL_HINT = "pip install llama-cpp-python (it compiles llama.cpp: a C++ compiler and ~5 minutes)"
-THREADS_ENV = "DR_LLM_THREADS"  # threads per process; the evaluation pool sets it per worker
 # "0" decodes greedy constrained replies a token at a time (llama-cpp-python's loop), e.g. to
 # time the batched decoder against it (benchmarks/bench_icl_decision.py --decoder token).
 FAST_GREEDY_ENV = "DR_FAST_GREEDY"
 
 _LOAD_LOCK = threading.Lock()
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -59,7 +75,7 @@ class LoadedModel:
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
-_MODELS: dict[tuple[str, int, int], LoadedModel] = {}
+_MODELS: dict[tuple[str, int], LoadedModel] = {}
 
 
 def llama_cpp_available() -> bool:
@@ -69,6 +85,7 @@ def llama_cpp_available() -> bool:
 
 
 def require_llama_cpp() -> Any:
+    apply_openmp_env()  # before libgomp loads with llama_cpp: it reads the wait policy once
     try:
         import llama_cpp
     except ImportError as e:
@@ -76,28 +93,6 @@ def require_llama_cpp() -> Any:
             f"the llama.cpp backend needs llama-cpp-python ({e}); {INSTALL_HINT}"
         ) from None
     return llama_cpp
-
-
-def available_cores() -> int:
-    """The cores this process may run on."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
-
-
-def default_threads() -> int:
-    """``DR_LLM_THREADS`` when set, else every core this process may run on."""
-    raw = os.environ.get(THREADS_ENV, "").strip()
-    if raw:
-        try:
-            n = int(raw)
-        except ValueError:
-            n = 0
-        if n < 1:
-            raise LLMConfigError(f"{THREADS_ENV} must be an integer >= 1, got {raw!r}")
-        return n
-    return available_cores()
 
 
 def fast_greedy_default() -> bool:
@@ -116,10 +111,14 @@ def _close_models() -> None:
         loaded.llm.close()
 
 
-def load_gguf(path: str, *, n_ctx: int, threads: int) -> LoadedModel:
-    """The ``llama_cpp.Llama`` of ``path`` with its shared parts, loaded once per process."""
+def load_gguf(path: str, *, n_ctx: int, threads: int | None = None) -> LoadedModel:
+    """The ``llama_cpp.Llama`` of ``path`` with its shared parts, loaded once per process.
+
+    ``threads`` is only the count it starts with: each request sets its own (:func:`set_threads`).
+    """
     llama_cpp = require_llama_cpp()
-    key = (str(path), n_ctx, threads)
+    key = (str(path), n_ctx)
+    threads = threads or available_cores()
     with _LOAD_LOCK:
         if not _MODELS:
             atexit.register(_close_models)
@@ -165,7 +164,7 @@ def requantize(src: str | Path, dst: str | Path, kind: str = "q8_0") -> Path:
     params = llama_cpp.llama_model_quantize_default_params()
     params.ftype = ftype
     params.allow_requantize = True
-    params.nthread = default_threads()
+    params.nthread = decide_threads().threads
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = dst.with_name(f"{dst.name}.{os.getpid()}.partial")
     with _quiet_native_output():  # llama.cpp prints a line per tensor
@@ -193,6 +192,14 @@ def _quiet_native_output() -> Iterator[None]:
         os.dup2(saved[1], 2)
         for fd in (*saved, devnull):
             os.close(fd)
+
+
+def set_threads(llm: Any, threads: int) -> None:
+    """Compute the next passes of ``llm`` (prompt and decode) with ``threads`` threads."""
+    llama_cpp = require_llama_cpp()
+    if llama_cpp.llama_n_threads(llm.ctx) != threads or llama_cpp.llama_n_threads_batch(llm.ctx) != threads:
+        llama_cpp.llama_set_n_threads(llm.ctx, threads, threads)
+    llm.n_threads = llm.n_threads_batch = threads  # what the Llama object reports
 
 
 def common_prefix(a: Sequence[int], b: Sequence[int]) -> int:
@@ -255,7 +262,8 @@ class LlamaCppClient(BaseClient):
     Args:
         model: path of a ``.gguf`` file.
         n_ctx: context window in tokens (prompt + reply).
-        threads: CPU threads (default: ``DR_LLM_THREADS``, else all available cores).
+        threads: CPU threads (default: ``DR_LLM_THREADS``, else decided per request by
+            :func:`~dr_core.llm.threads.decide_threads`).
         prefix_cache: reuse saved states for shared prompt prefixes.
         state_cache_mb: memory for saved states (0 keeps only llama.cpp's own last request).
         name_as: the model name in completions and record keys (default: the file path).
@@ -286,6 +294,8 @@ class LlamaCppClient(BaseClient):
             raise LLMConfigError(f"n_ctx must be >= 256, got {n_ctx}")
         if threads is not None and threads < 1:
             raise LLMConfigError(f"threads must be >= 1, got {threads}")
+        if threads is None:
+            thread_mode()  # a bad DR_LLM_THREADS fails now, not on the first request
         if not Path(model).is_file():  # checked now, so a settings form reports it, not a rollout
             raise BackendUnavailableError(
                 f"GGUF file not found: {model}; give the path of a local .gguf file"
@@ -298,6 +308,8 @@ class LlamaCppClient(BaseClient):
         self.states = PrefixStateCache(state_cache_mb << 20) if prefix_cache and state_cache_mb > 0 else None
         self.fast_greedy = fast_greedy_default() if fast_greedy is None else bool(fast_greedy)
         self.last_decode = None  # the fast loop's pass counts of the latest reply, for benchmarks
+        self.core_load: CoreLoad | None = None  # None: the process's shared load monitor
+        self.thread_choice: ThreadChoice | None = None  # the latest request's
         self._file: str | None = None
 
     def model_file(self) -> str:
@@ -308,10 +320,29 @@ class LlamaCppClient(BaseClient):
         """The loaded model (the file is resolved once per client, the model once per process)."""
         if self._file is None:
             self._file = self.model_file()
-        return load_gguf(self._file, n_ctx=self.n_ctx, threads=self.threads or default_threads())
+        return load_gguf(self._file, n_ctx=self.n_ctx, threads=self.threads)
 
     def load(self) -> Any:
         return self.loaded().llm
+
+    def apply_threads(self) -> ThreadChoice:
+        """Decide the thread count for the next request and set it on the model's context (call
+        it holding the model's lock: its clients share the context)."""
+        choice = decide_threads(self.threads, self.core_load)
+        set_threads(self.loaded().llm, choice.threads)
+        if self.thread_choice is None or choice.threads != self.thread_choice.threads:
+            log.info("%s: llama.cpp computes with %s", self.model, choice.describe())
+        self.thread_choice = choice
+        return choice
+
+    def runtime_info(self) -> dict[str, Any]:
+        """How the model runs here: the latest thread choice and OpenMP's wait settings."""
+        return {
+            "backend": self.name,
+            "model": self.model,
+            "threads": self.thread_choice.to_dict() if self.thread_choice is not None else None,
+            "openmp": {k: os.environ.get(k) for k in OPENMP_ENV},
+        }
 
     def count_tokens(self, text: str) -> int:
         """Tokens of ``text`` under this model's tokenizer (for prompt-size reports)."""
@@ -339,6 +370,7 @@ class LlamaCppClient(BaseClient):
         t0 = time.perf_counter()
         # Clients of one loaded model (the same file and settings) share its context: one at a time.
         with loaded.lock:
+            self.apply_threads()
             tokens = self.prompt_tokens(messages)
             if len(tokens) + settings.max_new_tokens > self.n_ctx:
                 raise LLMError(

@@ -15,7 +15,6 @@ without a ``__main__`` guard does not survive.
 
 from __future__ import annotations
 
-import os
 import pickle
 import signal
 import socket
@@ -29,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 from dr_core.llm.base import ChatMessage, Completion, GenerationSettings
 from dr_core.llm.exceptions import LLMCancelledError, LLMError, LLMTimeoutError, LLMWorkerCrashedError
+from dr_core.llm.threads import child_env
 
 if TYPE_CHECKING:
     from dr_core.llm.constraints import OutputConstraint
@@ -52,6 +52,8 @@ def _serve(conn: Connection) -> None:
                 result: Any = client.complete(*args)
             elif op == "count_tokens":
                 result = client.count_tokens(*args)
+            elif op == "info":
+                result = client.runtime_info() if hasattr(client, "runtime_info") else {}
             elif op == "ping":
                 result = "pong"
             else:
@@ -97,7 +99,8 @@ class _Worker:
             [sys.executable, "-m", "dr_core.llm.worker", str(fd)],
             pass_fds=(fd,),
             stdin=subprocess.DEVNULL,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            # OpenMP's wait policy has to be in the environment before the child loads llama.cpp.
+            env=child_env(PYTHONUNBUFFERED="1"),
         )
         theirs.close()
         self.conn = Connection(ours.detach())
@@ -181,6 +184,14 @@ class WorkerLLM:
 
     def count_tokens(self, text: str) -> int:
         return int(self._call("count_tokens", (text,)))
+
+    def runtime_info(self) -> dict[str, Any]:
+        """The worker's :meth:`~dr_core.llm.llama_cpp_local.LlamaCppClient.runtime_info` (its
+        thread choice and OpenMP settings) with its pid; only ``pid: None`` before a worker runs
+        (asking starts none)."""
+        if self.pid is None:
+            return {"pid": None}
+        return {"pid": self.pid, **self._call("info", ())}
 
     def cancel(self, thread: int | None = None) -> bool:
         """End the request in flight (its caller gets LLMCancelledError); True if one ran.

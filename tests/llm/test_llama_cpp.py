@@ -96,16 +96,6 @@ def test_bad_settings_are_refused_with_the_valid_range(tmp_path):
         LlamaCppClient(str(f), threads=0)
 
 
-def test_threads_env_is_validated(monkeypatch):
-    from dr_core.llm.llama_cpp_local import THREADS_ENV, default_threads
-
-    monkeypatch.setenv(THREADS_ENV, "3")
-    assert default_threads() == 3
-    monkeypatch.setenv(THREADS_ENV, "many")
-    with pytest.raises(LLMConfigError, match="integer >= 1"):
-        default_threads()
-
-
 def _state(nbytes: int) -> SimpleNamespace:
     return SimpleNamespace(llama_state_size=nbytes, scores=SimpleNamespace(nbytes=0))
 
