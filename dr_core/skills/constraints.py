@@ -49,6 +49,30 @@ def _check_lengths(labels: Sequence[object], gripper_open: Sequence[bool]) -> No
         )
 
 
+def held_after(label: SkillLabel, held: str | None, vocabulary: Vocabulary | None = None) -> str | None:
+    """The object in the gripper after ``label``: the grasp verb takes its object, the release
+    verb lets go, any other skill keeps what was held."""
+    vocab = vocabulary or default_vocabulary()
+    if label.verb == vocab.grasp_verb:
+        return label.objects[0]
+    if label.verb == vocab.release_verb:
+        return None
+    return held
+
+
+def held_argument(label: SkillLabel, vocabulary: Vocabulary | None = None) -> str | None:
+    """The object ``label`` moves in the gripper, or None when it acts on no held object.
+
+    A ``carries`` verb moves its first object: always when the verb has only a one-object form
+    (Lift), and in its two-object form otherwise (``Close[lid, jar]`` carries the lid, while
+    ``Close[drawer]`` pushes an articulated part)."""
+    vocab = vocabulary or default_vocabulary()
+    spec = vocab[label.verb]
+    if spec.carries and (len(label.objects) == 2 or spec.arity == (1,)):
+        return label.objects[0]
+    return None
+
+
 def clean_labels(
     labels: Sequence[SkillLabel | str],
     gripper_open_at_keyframes: Sequence[bool],
@@ -97,10 +121,7 @@ def clean_labels(
                 if spec.carries and start_open and end_open and MOVE_VERB in vocab:
                     new = SkillLabel(verb=MOVE_VERB, objects=new.objects)
                     rule = f"gripper open through the segment: {label.verb} -> Move"
-        if new.verb == vocab.grasp_verb:
-            held = new.objects[0]
-        elif new.verb == vocab.release_verb:
-            held = None
+        held = held_after(new, held, vocab)
         if new != label:
             new = replace(new, source=label.source, labeled_at=label.labeled_at)
             changes.append(LabelChange(segment=i, rule=rule, before=str(label), after=str(new)))

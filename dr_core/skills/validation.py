@@ -2,7 +2,8 @@
 
 Errors make a demo's labels unusable as they are (a grammar error, a gripper transition that
 contradicts the label, an object the scene does not have). Warnings are worth a reviewer's look
-(a rewrite the post-processing would make, a Release with nothing held).
+(a rewrite the post-processing would make, a skill acting on an object other than the one in
+the gripper, such as ``Lift[green_block]`` after ``Grasp[red_block]``).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from dr_core.exceptions import SkillLabelError
-from dr_core.skills.constraints import clean_labels
+from dr_core.skills.constraints import clean_labels, held_after, held_argument
 from dr_core.skills.labels import SkillLabel, Vocabulary, default_vocabulary
 
 
@@ -130,31 +131,61 @@ def validate_labels(
             )
 
     # What the post-processing would rewrite, among the labels that parse: a warning each.
-    ok_idx = [i for i, p in enumerate(parsed) if p is not None]
-    if len(ok_idx) == len(parsed) and parsed:
+    cleaned: Sequence[SkillLabel | None] = parsed
+    if parsed and all(p is not None for p in parsed):
         result = clean_labels(parsed, g, movable_objects, vocab)  # type: ignore[arg-type]
+        cleaned = result.labels
         for c in result.changes:
             if not any(e.segment == c.segment for e in errors):
                 warnings.append(
                     ValidationIssue(segment=c.segment, message=f"{c.rule}: {c.before} -> {c.after}")
                 )
+    warnings.extend(_held_object_issues(parsed, cleaned, vocab))
+    return ValidationReport(errors=tuple(errors), warnings=tuple(warnings))
+
+
+def _held_object_issues(
+    parsed: Sequence[SkillLabel | None], cleaned: Sequence[SkillLabel | None], vocab: Vocabulary
+) -> list[ValidationIssue]:
+    """Skills that act on an object other than the one in the gripper.
+
+    What is held follows the grasp and release labels (:func:`held_after`). A release must let
+    go of it; a ``carries`` skill must move it (:func:`held_argument`), judged on the label as
+    the post-processing leaves it (``cleaned``: reversed arguments swapped, an open-gripper
+    Place downgraded to Move), so a rewrite's warning is not repeated as a second one. After a
+    label that does not parse, what is held is unknown until the next grasp or release."""
+    issues: list[ValidationIssue] = []
     held: str | None = None
+    known = True
+    changed_at: int | None = None  # the segment of the last grasp or release
     for i, label in enumerate(parsed):
         if label is None:
+            known = False
             continue
-        if label.verb == vocab.grasp_verb:
-            held = label.objects[0]
-        elif label.verb == vocab.release_verb:
+        final = cleaned[i] or label
+        if label.verb == vocab.release_verb:
+            obj: str | None = label.objects[0]
+        elif label.verb == vocab.grasp_verb:
+            obj = None
+        else:
+            obj = held_argument(final, vocab)
+        if known and obj is not None and obj != held:
+            verb = "releases" if label.verb == vocab.release_verb else "acts on"
             if held is None:
-                warnings.append(ValidationIssue(segment=i, message="Release with nothing grasped before it"))
-            elif label.objects[0] != held:
-                warnings.append(
-                    ValidationIssue(
-                        segment=i, message=f"releases {label.objects[0]!r} but {held!r} was grasped"
-                    )
+                where = (
+                    " (nothing is grasped before it)"
+                    if changed_at is None
+                    else f" (released at segment {changed_at + 1})"
                 )
-            held = None
-    return ValidationReport(errors=tuple(errors), warnings=tuple(warnings))
+                msg = f"{label} {verb} {obj} but the gripper holds nothing{where}"
+            else:
+                msg = (
+                    f"{label} {verb} {obj} but the gripper holds {held} (grasped at segment {changed_at + 1})"
+                )
+            issues.append(ValidationIssue(segment=i, message=msg))
+        if label.verb in (vocab.grasp_verb, vocab.release_verb):
+            held, known, changed_at = held_after(label, held, vocab), True, i
+    return issues
 
 
 def validate_demo(

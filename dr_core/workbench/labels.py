@@ -108,6 +108,8 @@ class DemoView:
     instruction: str
     version: int
     flagged: bool
+    flag_note: str
+    status: str  # label_status: unlabelled, auto, reviewed or edited
     frames: tuple[FrameView, ...]
     movable: tuple[str, ...]
     scene_objects: tuple[str, ...]
@@ -138,6 +140,8 @@ def demo_view(ws: Any, demo_id: str) -> DemoView:
         instruction=demo.instruction,
         version=ws.store.demo_version(demo.id),
         flagged=bool(summary.flagged) if summary else False,
+        flag_note=summary.flag_note if summary else "",
+        status=label_status(demo, demo.id in ws.store.reviewed_ids()),
         frames=tuple(frames),
         movable=ws.movable_objects(demo.task),
         scene_objects=tuple(sorted(demo.keyframes[0].scene)),
@@ -159,7 +163,9 @@ class LabelCheck:
 
 def check_label(ws: Any, demo_id: str, segment: int, text: str) -> LabelCheck:
     """Live validation of an edit of segment ``segment`` (0-based) in the context of the demo:
-    the grammar, the vocabulary, the gripper constraints and the scene's objects."""
+    the grammar, the vocabulary, the gripper constraints, the scene's objects and the object in
+    the gripper. Warnings the edit causes on other segments (a later skill that no longer acts
+    on the held object) are listed too, with their segment."""
     demo = ws.store.get_demo(demo_id)
     if not 0 <= segment < demo.num_segments:
         return LabelCheck(
@@ -173,15 +179,12 @@ def check_label(ws: Any, demo_id: str, segment: int, text: str) -> LabelCheck:
         return LabelCheck(ok=False, errors=(str(e),), warnings=())
     labels: list[SkillLabel | str | None] = list(demo.skills)
     labels[segment] = label
-    report = validate_labels(
-        labels,
-        demo.gripper_open,
-        ws.movable_objects(demo.task),
-        set(demo.keyframes[0].scene),
-        ws.store.vocabulary,
-    )
+    context = (demo.gripper_open, ws.movable_objects(demo.task), set(demo.keyframes[0].scene))
+    report = validate_labels(labels, *context, ws.store.vocabulary)
     errors, warnings = report.for_segment(segment)
-    return LabelCheck(ok=not errors, errors=tuple(errors), warnings=tuple(warnings))
+    before = {str(w) for w in validate_labels(demo.skills, *context, ws.store.vocabulary).warnings}
+    caused = [str(w) for w in report.warnings if w.segment not in (None, segment) and str(w) not in before]
+    return LabelCheck(ok=not errors, errors=tuple(errors), warnings=tuple(warnings + caused))
 
 
 def save_label(
@@ -245,6 +248,8 @@ def history_rows(ws: Any, demo_id: str, limit: int = 50) -> list[list[Any]]:
 
 
 def export_labels(ws: Any, path: str | Path) -> Path:
+    """Write every label, flag, review mark and label history entry to ``path`` (the store's
+    lossless export, segments numbered from 1 as the Library tab numbers them)."""
     path = Path(path)
     ws.store.export_labels(path)
     return path

@@ -78,3 +78,19 @@ def test_changes_are_reported_and_provenance_kept():
 def test_length_mismatch_is_explained():
     with pytest.raises(SkillLabelError, match=r"2 labels need the gripper state at 3 keyframes"):
         constrain_and_clean(["Reach[a]", "Grasp[a]"], [True, False], MOVABLE)
+
+
+def test_held_after_and_held_argument_follow_the_vocabulary():
+    from dr_core.skills.constraints import held_after, held_argument
+
+    parse = SkillLabel.parse
+    assert held_after(parse("Grasp[red_block]"), None) == "red_block"
+    assert held_after(parse("Lift[red_block]"), "red_block") == "red_block"
+    assert held_after(parse("Release[red_block]"), "red_block") is None
+    # The skills that move the held object: Lift, and a carrying verb's two-object form.
+    assert held_argument(parse("Lift[green_block]")) == "green_block"
+    assert held_argument(parse("Place[cup, plate]")) == "cup"
+    assert held_argument(parse("Close[lid, jar]")) == "lid"
+    assert held_argument(parse("Close[drawer]")) is None  # an articulated part, not held
+    assert held_argument(parse("Reach[red_block]")) is None
+    assert held_argument(parse("Move[red_block, bin]")) is None

@@ -54,7 +54,7 @@ def test_post_processing_rewrites_are_warnings():
 def test_release_mismatch_warns():
     report = validate_labels(["Grasp[red_block]", "Release[bin]"], [True, False, True], {"red_block", "bin"})
     assert report.ok
-    assert "releases 'bin' but 'red_block' was grasped" in str(report)
+    assert "Release[bin] releases bin but the gripper holds red_block (grasped at segment 1)" in str(report)
 
 
 def test_length_mismatch_is_an_error_not_an_exception():
@@ -71,3 +71,83 @@ def test_a_lowercase_verb_is_reported_with_the_valid_verbs():
     (msg,) = [str(e) for e in report.errors]
     assert msg.startswith("segment 2: unknown verb 'grasp'. Did you mean 'Grasp'?")
     assert "Valid verbs: Reach, Move, Grasp" in msg
+
+
+# -- held-object consistency -------------------------------------------------------------------
+BLOCKS = {"red_block", "green_block", "lid"}
+
+
+def held_warnings(labels, gripper):
+    report = validate_labels(labels, gripper, BLOCKS, vocabulary=None)
+    return report, [str(w) for w in report.warnings]
+
+
+def test_a_skill_on_another_object_than_the_held_one_warns_naming_both():
+    report, warnings = held_warnings(
+        ["Reach[red_block]", "Grasp[red_block]", "Lift[green_block]"], [True, True, False, False]
+    )
+    assert report.ok  # a warning for the reviewer, not an error
+    assert warnings == [
+        "segment 3: Lift[green_block] acts on green_block but the gripper holds red_block "
+        "(grasped at segment 2)"
+    ]
+    assert report.for_segment(2)[1] == [warnings[0].removeprefix("segment 3: ")]
+
+
+def test_consistent_labels_have_no_held_object_warning():
+    _, warnings = held_warnings(
+        ["Grasp[red_block]", "Lift[red_block]", "Place[red_block, green_block]", "Release[red_block]"],
+        [True, False, False, False, True],
+    )
+    assert warnings == []
+
+
+def test_a_carrying_skill_must_move_the_held_object():
+    _, warnings = held_warnings(
+        ["Grasp[red_block]", "Stack[green_block, lid]", "Release[red_block]"], [True, False, False, True]
+    )
+    assert warnings == [
+        "segment 2: Stack[green_block, lid] acts on green_block but the gripper holds red_block "
+        "(grasped at segment 1)"
+    ]
+
+
+def test_lift_with_nothing_grasped_warns():
+    _, warnings = held_warnings(["Reach[red_block]", "Lift[red_block]"], [True, True, True])
+    assert warnings == [
+        "segment 2: Lift[red_block] acts on red_block but the gripper holds nothing "
+        "(nothing is grasped before it)"
+    ]
+    _, warnings = held_warnings(
+        ["Grasp[red_block]", "Release[red_block]", "Lift[red_block]"], [True, False, True, True]
+    )
+    assert warnings == [
+        "segment 3: Lift[red_block] acts on red_block but the gripper holds nothing (released at segment 2)"
+    ]
+
+
+def test_articulated_parts_and_rewrites_are_not_held_object_warnings():
+    # Close[lid] closes an articulated part (no held object); Close[lid, box] carries the lid.
+    _, warnings = held_warnings(["Reach[lid]", "Close[lid]"], [True, True, True])
+    assert warnings == []
+    _, warnings = held_warnings(
+        ["Grasp[red_block]", "Close[lid, green_block]", "Release[red_block]"], [True, False, False, True]
+    )
+    assert warnings == [
+        "segment 2: Close[lid, green_block] acts on lid but the gripper holds red_block "
+        "(grasped at segment 1)"
+    ]
+    # Reversed arguments are swapped by the post-processing; that warning is the only one.
+    report = validate_labels(
+        ["Grasp[red_block]", "Place[table, red_block]", "Release[red_block]"],
+        [True, False, False, True],
+        {"red_block"},
+    )
+    assert [str(w) for w in report.warnings] == [
+        "segment 2: relational order (movable, target): Place[table, red_block] -> Place[red_block, table]"
+    ]
+
+
+def test_what_is_held_is_unknown_after_a_label_that_does_not_parse():
+    report, warnings = held_warnings(["Fly[red_block]", "Lift[green_block]"], [True, False, False])
+    assert not report.ok and warnings == []

@@ -53,7 +53,9 @@ def test_demo_view_shows_every_camera_with_display_renders_first(ws):
     assert cams[:5] == list(wb.CAMERA_ORDER)  # the shipped library stores RLBench's five cameras
     assert all(Path(p).is_file() for _, p in f.views)
     assert f.image == dict(f.views)["front"] and f.image.endswith("_display.webp")
-    image, gallery = tab.camera_views(type("Ctx", (), {"ws": ws})(), {"demo_id": demo_id}, 1, "wrist")
+    image, gallery = tab.camera_views(
+        type("Ctx", (), {"ws": ws})(), tab.Selection(demo_id=demo_id), 1, "wrist"
+    )
     assert image == dict(f.views)["wrist"] and [c for _, c in gallery] == cams
     # A library without display renders shows the feature images.
     assert wb.camera_views({"front": Path("/x/kf000_front.webp")}) == (("front", "/x/kf000_front.webp"),)
@@ -164,3 +166,96 @@ def test_flag_export_and_charts(ws, tmp_path):
     cov = wb.coverage_per_task(ws.demos())
     assert all(0.0 <= f <= 1.0 for _, f, _ in cov)
     assert wb.skill_frequency_figure(ws.demos()).data and wb.coverage_figure(ws.demos()).data
+
+
+def test_a_skill_on_an_object_not_held_is_warned_of_on_its_segment_and_from_the_grasp(ws):
+    d = first_demo(ws, "pick_and_lift")
+    assert [str(s) for s in d.skills][2:] == ["Grasp[red_block]", "Lift[red_block]"]
+    check = wb.check_label(ws, d.id, 3, "Lift[green_block]")
+    assert check.ok and check.message == (
+        "warning: Lift[green_block] acts on green_block but the gripper holds red_block "
+        "(grasped at segment 3)"
+    )
+    # Changing the grasp makes the stored Lift contradictory: the edit's check says so.
+    check = wb.check_label(ws, d.id, 2, "Grasp[green_block]")
+    assert check.warnings == (
+        "segment 4: Lift[red_block] acts on red_block but the gripper holds green_block "
+        "(grasped at segment 3)",
+    )
+
+
+def test_the_shipped_labels_have_no_held_object_warnings(ws):
+    from dr_core.skills import validate_demo
+
+    found = [
+        f"{d.id}: {w}"
+        for d in ws.demos()
+        for w in validate_demo(d, ws.movable_objects(d.task), vocabulary=ws.store.vocabulary).warnings
+        if "the gripper holds" in w.message
+    ]
+    assert found == []
+
+
+def test_the_tab_state_model_fills_every_panel_and_follows_each_write(ws, tmp_path):
+    from ui.context import UIContext
+    from ui.tabs import library as tab
+
+    ctx = UIContext(ws=ws, export_dir=tmp_path)
+    d = first_demo(ws)
+    filters = (tab.ANY, tab.ANY, tab.ANY, tab.ANY, False)
+    sel = tab.Selection()
+    strip, header, _, flagged, note, image, views, label, info, verdict = tab.open_all(ctx, sel, d.id)
+    assert (sel.demo_id, sel.k) == (d.id, 1) and [c for _, c in views] == list(wb.CAMERA_ORDER)
+    assert image == {c: p for p, c in views}["front"]  # the gallery is filled when a demo opens
+    assert label == str(d.skills[0]) and "label source: ground_truth" in info and verdict == "valid"
+    assert (flagged, note) == (False, "") and "labels auto" in header and len(strip) == d.num_segments + 1
+
+    def row(out):
+        return next(r for r in out[10] if r[0] == d.id)[4:6]
+
+    assert tab.save(ctx, sel, f"Reach[{other_object(d)}]").startswith("saved segment 1")
+    out = tab.after_write(ctx, sel, "front", *filters)
+    assert "label source: human" in out[8] and "labels edited" in out[1] and row(out) == ["edited", ""]
+    tab.flag(ctx, sel, True, "slips")
+    out = tab.after_write(ctx, sel, "front", *filters)
+    assert out[3:5] == (True, "slips") and "FLAGGED: slips" in out[1] and row(out) == ["edited", "yes"]
+    tab.undo(ctx, sel)
+    out = tab.after_write(ctx, sel, "front", *filters)
+    assert (
+        out[7] == str(d.skills[0]) and "label source: ground_truth" in out[8] and row(out) == ["auto", "yes"]
+    )
+    tab.reviewed(ctx, sel)
+    assert row(tab.after_write(ctx, sel, "front", *filters)) == ["reviewed", "yes"]
+    assert sel.version == ws.store.demo_version(d.id)
+
+
+def test_a_refresh_that_a_newer_one_overtook_leaves_the_panels_to_it(ws, tmp_path, monkeypatch):
+    gr = pytest.importorskip("gradio")
+    from ui.context import UIContext
+    from ui.tabs import library as tab
+
+    ctx = UIContext(ws=ws, export_dir=tmp_path)
+    d, other = ws.demos()[0], ws.demos()[1]
+    sel = tab.Selection()
+    tab.open_all(ctx, sel, d.id)
+    tab.reviewed(ctx, sel)
+    filters = (tab.ANY, tab.ANY, tab.ANY, tab.ANY, False)
+    episodes = tab.episodes
+
+    def meanwhile(action):
+        def rows(*a):
+            action()  # what the session did while this refresh was reading the store
+            return episodes(*a)
+
+        monkeypatch.setattr(tab, "episodes", rows)
+        out = tab.after_write(ctx, sel, "front", *filters)
+        monkeypatch.setattr(tab, "episodes", episodes)
+        return ["skip" if isinstance(x, dict) and x == gr.skip() else x for x in out]
+
+    out = meanwhile(lambda: tab.flag(ctx, sel, True, "newer"))  # a newer write: its refresh shows all
+    assert out == ["skip"] * 13
+    out = meanwhile(lambda: tab.open_all(ctx, sel, other.id))  # another demo: its panels stay
+    assert out[:10] == ["skip"] * 10 and out[10] and out[11] is not None
+    tab.open_all(ctx, sel, d.id)
+    out = meanwhile(lambda: tab.keyframe_panels(ctx, sel, 2))  # another keyframe: its panels stay
+    assert "FLAGGED: newer" in out[1] and out[2] == "skip" and out[5:10] == ["skip"] * 5

@@ -1,5 +1,27 @@
-"""Library and labels: review and fix skill labels, with live validation and durable saves."""
+"""Library and labels: review and fix skill labels, with live validation and durable saves.
 
+The tab's state model: every panel is a function of the store and of what the session has
+selected (the filters, the open demo, its keyframe k, the camera). Each line is one handler
+in build():
+
+  filters ──► episodes table, demo list (a demo the filter hides gives way to the first shown)
+  demo (picked, or the first one on page load) ──► demo panels: header (version, label status,
+       flag and note), filmstrip, keyframe range, flag box and note; and the keyframe panels
+  page load ──► also the episodes table and the charts (the store may have changed since start)
+  k ──► keyframe panels: image of the chosen camera, all cameras, label, label source, verdict
+  camera ──► image, all cameras
+  label text as typed ──► verdict
+  every write (save, undo, redo, mark reviewed, set flag) ──► status line, then the demo
+       panels, keyframe panels, episodes table and charts, all read again from the store
+       (after_write)
+
+The selection is one :class:`Selection` per session (in a gr.State); handlers update it in
+place, so a refresh that finishes after a newer one began (another write, another demo or
+keyframe opened) sees that and leaves those panels to the newer handler instead of showing
+what it read before. Writes pass the version the selection last read, so a change someone
+else made first is refused, never overwritten."""
+
+from dataclasses import dataclass
 from typing import Any
 
 import gradio as gr
@@ -29,33 +51,122 @@ def episodes(
     return wb.episode_rows(ctx.ws, filt)
 
 
-def open_demo(ctx: UIContext, demo_id: str) -> tuple[dict[str, Any], list[tuple[str, str]], str, int]:
-    """(selection state, filmstrip items, header markdown, number of keyframes - 1)."""
-    if not demo_id:
-        raise gr.Error("pick a demo in the episode list first")
-    view = wb.demo_view(ctx.ws, demo_id)
-    items = [
+@dataclass
+class Selection:
+    """What one session has open. Mutable: every handler updates the session's one instance."""
+
+    demo_id: str = ""
+    version: int = 0  # the demo's version as last read; writes pass it (a stale one is refused)
+    k: int = 0  # the keyframe shown (segment k is the motion from keyframe k-1 to k)
+    kmax: int = 0
+    writes: int = 0  # this session's writes so far: a refresh older than the newest is dropped
+
+
+def _strip(view: wb.DemoView) -> list[tuple[str, str]]:
+    return [
         (f.image, "0: o_0 (start)" if f.index == 0 else f"{f.index}: {f.label or '(unlabelled)'}  {f.action}")
         for f in view.frames
         if f.image
     ]
-    header = (
-        f"**{view.demo_id}** · task `{view.task}` · version {view.version}"
-        f"{' · FLAGGED' if view.flagged else ''}\n\n> {view.instruction}\n\n"
+
+
+def _header(view: wb.DemoView) -> str:
+    flag = f" · FLAGGED{f': {view.flag_note}' if view.flag_note else ''}" if view.flagged else ""
+    return (
+        f"**{view.demo_id}** · task `{view.task}` · version {view.version} · labels {view.status}{flag}"
+        f"\n\n> {view.instruction}\n\n"
         f"movable: {', '.join(view.movable) or '(none)'} · scene objects: {', '.join(view.scene_objects)}"
     )
-    kmax = len(view.frames) - 1
-    state = {"demo_id": view.demo_id, "version": view.version, "k": min(1, kmax), "kmax": kmax}
-    return state, items, header, kmax
 
 
-def step_keyframe(state: dict[str, Any], k: Any, step: int) -> int:
+def _demo_panels(view: wb.DemoView, k: int) -> tuple[Any, ...]:
+    """(filmstrip, header, keyframe slider, flag box, flag note) of a demo, the slider at k."""
+    scrub = gr.Slider(0, max(len(view.frames) - 1, 1), value=k, step=1)
+    return _strip(view), _header(view), scrub, view.flagged, view.flag_note
+
+
+def _keyframe_panels(ctx: UIContext, view: wb.DemoView, k: int, camera: str) -> tuple[Any, ...]:
+    """(image of ``camera``, all cameras, label, info line with the label source, verdict) at k."""
+    f = view.frames[k]
+    image, gallery = _cameras(f, camera)
+    info = f"keyframe {k} (dense frame {f.frame}) · action {f.action} · gripper {f.gripper}"
+    if k == 0:
+        return image, gallery, "", info, "o_0 is the start of the demo; labels belong to segments 1..K"
+    info += f" · label source: {f.source or '-'}"
+    msg = wb.check_label(ctx.ws, view.demo_id, k - 1, f.label).message if f.label else "unlabelled"
+    return image, gallery, f.label, info, msg
+
+
+def _cameras(f: wb.FrameView, camera: str) -> tuple[str | None, list[tuple[str, str]]]:
+    """(the image of ``camera``, or the front one, and every camera as gallery items)."""
+    return dict(f.views).get(camera) or f.image, [(path, cam) for cam, path in f.views]
+
+
+def _clamp(view: wb.DemoView, k: Any) -> int:
+    return int(max(0, min(int(k or 0), len(view.frames) - 1)))
+
+
+def open_all(ctx: UIContext, sel: Selection, demo_id: str | None, camera: str = "front") -> tuple[Any, ...]:
+    """Open ``demo_id`` at segment 1: the demo panels, then the keyframe panels."""
+    if not demo_id:
+        sel.demo_id, sel.version, sel.k, sel.kmax = "", 0, 0, 0
+        empty = gr.Slider(0, 1, value=0, step=1)
+        return [], "the library is empty", empty, False, "", None, [], "", "", ""
+    view = wb.demo_view(ctx.ws, demo_id)
+    sel.demo_id, sel.version = view.demo_id, view.version
+    sel.kmax = len(view.frames) - 1
+    sel.k = min(1, sel.kmax)
+    return (*_demo_panels(view, sel.k), *_keyframe_panels(ctx, view, sel.k, camera))
+
+
+def keyframe_panels(ctx: UIContext, sel: Selection, k: Any, camera: str = "front") -> tuple[Any, ...]:
+    """The keyframe panels at keyframe k of the open demo (k becomes the selected one)."""
+    if not sel.demo_id:
+        return None, [], "", "", ""
+    view = wb.demo_view(ctx.ws, sel.demo_id)
+    sel.k = _clamp(view, k)
+    return _keyframe_panels(ctx, view, sel.k, camera)
+
+
+def camera_views(
+    ctx: UIContext, sel: Selection, k: int, camera: str = "front"
+) -> tuple[str | None, list[tuple[str, str]]]:
+    """(image of ``camera`` at keyframe k, every camera's image of keyframe k as gallery items)."""
+    if not sel.demo_id:
+        return None, []
+    view = wb.demo_view(ctx.ws, sel.demo_id)
+    return _cameras(view.frames[_clamp(view, k)], camera)
+
+
+def after_write(ctx: UIContext, sel: Selection, camera: str, *filters: Any) -> tuple[Any, ...]:
+    """Everything a write changes, read again from the store: the demo panels (at the same k),
+    the keyframe panels, the episodes table and the two charts.
+
+    What the session opened or wrote meanwhile wins: after a newer write nothing is shown (its
+    own refresh follows), after another demo opened its panels are left alone, and after a
+    keyframe step the keyframe panels are."""
+    demo_id, k, writes = sel.demo_id, sel.k, sel.writes
+    view = wb.demo_view(ctx.ws, demo_id)
+    k = _clamp(view, k)
+    strip, header, scrub, flagged, note = _demo_panels(view, k)
+    keyframe = _keyframe_panels(ctx, view, k, camera)
+    demos = ctx.ws.demos()
+    rest = (episodes(ctx, *filters), wb.skill_frequency_figure(demos), wb.coverage_figure(demos))
+    if sel.writes != writes:
+        return tuple(gr.skip() for _ in range(5 + 5 + 3))
+    if sel.demo_id != demo_id:
+        return (*(gr.skip() for _ in range(10)), *rest)
+    if sel.k != k:
+        return (strip, header, gr.skip(), flagged, note, *(gr.skip() for _ in range(5)), *rest)
+    return (strip, header, scrub, flagged, note, *keyframe, *rest)
+
+
+def step_keyframe(sel: Selection, k: Any, step: int) -> int:
     """Keyframe k + step, kept within the open demo's 0..K (the slider rejects anything else,
     and every panel reading it would then show an error)."""
-    if not state:
+    if not sel.demo_id:
         return 0
-    kmax = int(state.get("kmax", 0))
-    return int(max(0, min(kmax, int(k or 0) + step)))
+    return int(max(0, min(sel.kmax, int(k or 0) + step)))
 
 
 def filtered(ctx: UIContext, current: str | None, *filters: Any) -> tuple[list[list[Any]], Any]:
@@ -68,76 +179,64 @@ def filtered(ctx: UIContext, current: str | None, *filters: Any) -> tuple[list[l
     return rows, gr.Dropdown(choices=ids, value=current if current in ids else ids[0])
 
 
-def keyframe(ctx: UIContext, state: dict[str, Any], k: int) -> tuple[str | None, str, str, str]:
-    """(image, label text, action + gripper text, validation message) of keyframe k."""
-    if not state:
-        return None, "", "", ""
-    view = wb.demo_view(ctx.ws, state["demo_id"])
-    k = int(max(0, min(k, len(view.frames) - 1)))
-    state["k"] = k
-    f = view.frames[k]
-    info = f"keyframe {k} (dense frame {f.frame}) · action {f.action} · gripper {f.gripper}"
-    if k == 0:
-        return f.image, "", info, "o_0 is the start of the demo; labels belong to segments 1..K"
-    info += f" · label source: {f.source or '-'}"
-    msg = wb.check_label(ctx.ws, state["demo_id"], k - 1, f.label).message if f.label else "unlabelled"
-    return f.image, f.label, info, msg
-
-
-def camera_views(
-    ctx: UIContext, state: dict[str, Any], k: int, camera: str = "front"
-) -> tuple[str | None, list[tuple[str, str]]]:
-    """(image of ``camera`` at keyframe k, every camera's image of keyframe k as gallery items)."""
-    if not state:
-        return None, []
-    view = wb.demo_view(ctx.ws, state["demo_id"])
-    f = view.frames[int(max(0, min(k, len(view.frames) - 1)))]
-    views = dict(f.views)
-    return views.get(camera) or f.image, [(path, cam) for cam, path in f.views]
-
-
-def check(ctx: UIContext, state: dict[str, Any], text: str) -> str:
-    if not state or state.get("k", 0) == 0:
+def check(ctx: UIContext, sel: Selection, text: str) -> str:
+    if not sel.demo_id or sel.k == 0:
         return "select a segment (keyframe 1..K) to edit its label"
     if not text.strip():
         return "type a label such as Grasp[red_block] or Place[red_block, plate]"
-    return wb.check_label(ctx.ws, state["demo_id"], state["k"] - 1, text).message
+    return wb.check_label(ctx.ws, sel.demo_id, sel.k - 1, text).message
 
 
-def save(ctx: UIContext, state: dict[str, Any], text: str, user: str = "human") -> tuple[dict[str, Any], str]:
-    if not state or state.get("k", 0) == 0:
+def _wrote(sel: Selection, version: int) -> None:
+    sel.version = version
+    sel.writes += 1
+
+
+def _need_demo(sel: Selection) -> None:
+    if not sel.demo_id:
+        raise gr.Error("pick a demo in the episode list first")
+
+
+def save(ctx: UIContext, sel: Selection, text: str, user: str = "human") -> str:
+    if not sel.demo_id or sel.k == 0:
         raise gr.Error("select a segment (keyframe 1..K) to save its label")
+    k = sel.k
     try:
-        version = wb.save_label(ctx.ws, state["demo_id"], state["k"] - 1, text, state["version"], user=user)
+        version = wb.save_label(ctx.ws, sel.demo_id, k - 1, text, sel.version, user=user)
     except Exception as e:
         if type(e).__name__ == "LabelConflictError":
             raise gr.Error(
                 f"{e} Reload the demo to see their change, then edit again.", print_exception=False
             ) from None
         raise
-    return {**state, "version": version}, f"saved segment {state['k']}: {text.strip()} (version {version})"
+    _wrote(sel, version)
+    return f"saved segment {k}: {text.strip()} (version {version})"
 
 
-def undo(ctx: UIContext, state: dict[str, Any]) -> tuple[dict[str, Any], str]:
-    msg = wb.undo(ctx.ws, state["demo_id"], state["version"])
-    return {**state, "version": ctx.ws.store.demo_version(state["demo_id"])}, msg
+def undo(ctx: UIContext, sel: Selection) -> str:
+    _need_demo(sel)
+    msg = wb.undo(ctx.ws, sel.demo_id, sel.version)
+    _wrote(sel, ctx.ws.store.demo_version(sel.demo_id))
+    return msg
 
 
-def redo(ctx: UIContext, state: dict[str, Any]) -> tuple[dict[str, Any], str]:
-    msg = wb.redo(ctx.ws, state["demo_id"], state["version"])
-    return {**state, "version": ctx.ws.store.demo_version(state["demo_id"])}, msg
+def redo(ctx: UIContext, sel: Selection) -> str:
+    _need_demo(sel)
+    msg = wb.redo(ctx.ws, sel.demo_id, sel.version)
+    _wrote(sel, ctx.ws.store.demo_version(sel.demo_id))
+    return msg
 
 
-def reviewed(ctx: UIContext, state: dict[str, Any]) -> tuple[dict[str, Any], str]:
-    if not state:
-        raise gr.Error("pick a demo first")
-    version = wb.mark_reviewed(ctx.ws, state["demo_id"], state["version"])
-    return {**state, "version": version}, "labels marked as reviewed"
+def reviewed(ctx: UIContext, sel: Selection) -> str:
+    _need_demo(sel)
+    _wrote(sel, wb.mark_reviewed(ctx.ws, sel.demo_id, sel.version))
+    return "labels marked as reviewed"
 
 
-def flag(ctx: UIContext, state: dict[str, Any], flagged: bool, note: str) -> tuple[dict[str, Any], str]:
-    version = wb.set_flag(ctx.ws, state["demo_id"], flagged, note, state["version"])
-    return {**state, "version": version}, ("flagged for review" if flagged else "flag cleared")
+def flag(ctx: UIContext, sel: Selection, flagged: bool, note: str) -> str:
+    _need_demo(sel)
+    _wrote(sel, wb.set_flag(ctx.ws, sel.demo_id, flagged, note, sel.version))
+    return "flagged for review" if flagged else "flag cleared"
 
 
 def export(ctx: UIContext) -> str:
@@ -165,7 +264,7 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
     ws = ctx.ws
     tasks = sorted({d.task for d in ws.demos()})
     verbs = [v.name for v in ws.store.vocabulary]
-    state = gr.State({})
+    sel = gr.State(Selection())
     with gr.Row():
         f_task = gr.Dropdown([ANY, *tasks], value=ANY, label="task", elem_id="f-task")
         f_split = gr.Dropdown([ANY, "seen", "unseen"], value=ANY, label="split")
@@ -206,7 +305,7 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
                 prev_kf = gr.Button("◀ keyframe (←)", elem_id="kf-prev", size="sm")
                 scrub = gr.Slider(0, 1, value=1, step=1, label="keyframe", elem_id="kf-slider")
                 next_kf = gr.Button("keyframe ▶ (→)", elem_id="kf-next", size="sm")
-            info = gr.Markdown()
+            info = gr.Markdown(elem_id="kf-info")
             label = gr.Textbox(label="skill label", placeholder="Grasp[red_block]", elem_id="label-edit")
             verdict = gr.Markdown(elem_id="label-verdict")
             with gr.Row():
@@ -216,9 +315,9 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
                 review_b = gr.Button("Mark reviewed", elem_id="label-reviewed")
             status = gr.Markdown(elem_id="label-status")
             with gr.Row():
-                flag_c = gr.Checkbox(label="flag this demo")
-                flag_note = gr.Textbox(label="flag note", scale=3)
-                flag_b = gr.Button("Set flag", size="sm")
+                flag_c = gr.Checkbox(label="flag this demo", elem_id="flag-box")
+                flag_note = gr.Textbox(label="flag note", scale=3, elem_id="flag-note")
+                flag_b = gr.Button("Set flag", size="sm", elem_id="flag-set")
     views = gr.Gallery(
         label="all cameras at this keyframe",
         columns=5,
@@ -229,8 +328,8 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
         elem_id="kf-views",
     )
     with gr.Row():
-        export_b = gr.Button("Export labels (JSON)")
-        export_f = gr.File(label="labels.json")
+        export_b = gr.Button("Export labels (JSON)", elem_id="labels-export")
+        export_f = gr.File(label="labels.json", elem_id="labels-file")
     with gr.Row():
         freq = gr.Plot(value=wb.skill_frequency_figure(ws.demos()), label="skill frequency")
         cov = gr.Plot(value=wb.coverage_figure(ws.demos()), label="label coverage")
@@ -239,20 +338,22 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
     for f in filters:
         f.change(ui_handler(lambda d, *a: filtered(ctx, d, *a)), [demo_id, *filters], [table, demo_id])
 
-    def _open(did: str):
-        st, items, head, kmax = open_demo(ctx, did)
-        img, lab, inf, msg = keyframe(ctx, st, st["k"])
-        return st, items, head, gr.Slider(0, max(kmax, 1), value=st["k"], step=1), img, lab, inf, msg
-
-    opened = [state, strip, header, scrub, image, label, info, verdict]
-    demo_id.change(ui_handler(_open), demo_id, opened, api_name="open_demo")
-    app.load(
-        ui_handler(
-            lambda d: _open(d) if d else ({}, [], "the library is empty", gr.Slider(0, 1), None, "", "", "")
-        ),
-        demo_id,
-        opened,
+    demo_out = [strip, header, scrub, flag_c, flag_note]
+    kf_out = [image, views, label, info, verdict]
+    store_out = [table, freq, cov]
+    demo_id.change(
+        ui_handler(lambda s, d, cam: open_all(ctx, s, d, cam)),
+        [sel, demo_id, camera],
+        demo_out + kf_out,
+        api_name="open_demo",
     )
+
+    def _load(s: Selection, d: str | None, cam: str, *f: Any) -> tuple[Any, ...]:
+        demos = ctx.ws.demos()
+        store = (episodes(ctx, *f), wb.skill_frequency_figure(demos), wb.coverage_figure(demos))
+        return (*open_all(ctx, s, d, cam), *store)
+
+    app.load(ui_handler(_load), [sel, demo_id, camera, *filters], demo_out + kf_out + store_out)
 
     def _pick(rows, evt: gr.SelectData):
         return _rows(rows)[evt.index[0]][0]
@@ -261,42 +362,36 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
     prev_ep.click(ui_handler(lambda rows, d: neighbour(ctx, rows, d, -1)), [table, demo_id], demo_id)
     next_ep.click(ui_handler(lambda rows, d: neighbour(ctx, rows, d, +1)), [table, demo_id], demo_id)
     scrub.change(
-        ui_handler(lambda st, k: keyframe(ctx, st, k)),
-        [state, scrub],
-        [image, label, info, verdict],
+        ui_handler(lambda s, k, cam: keyframe_panels(ctx, s, k, cam)),
+        [sel, scrub, camera],
+        kf_out,
         api_name="keyframe",
     )
     # The chosen camera's view replaces the front image; the gallery shows all five.
-    scrub.change(
-        ui_handler(lambda st, k, cam: camera_views(ctx, st, k, cam)), [state, scrub, camera], [image, views]
-    )
     camera.change(
-        ui_handler(lambda st, k, cam: camera_views(ctx, st, k, cam)), [state, scrub, camera], [image, views]
+        ui_handler(lambda s, k, cam: camera_views(ctx, s, k, cam)), [sel, scrub, camera], [image, views]
     )
-    prev_kf.click(lambda k, st: step_keyframe(st, k, -1), [scrub, state], scrub)
-    next_kf.click(lambda k, st: step_keyframe(st, k, +1), [scrub, state], scrub)
-    label.input(ui_handler(lambda st, t: check(ctx, st, t)), [state, label], verdict, api_name="check_label")
+    prev_kf.click(lambda k, s: step_keyframe(s, k, -1), [scrub, sel], scrub)
+    next_kf.click(lambda k, s: step_keyframe(s, k, +1), [scrub, sel], scrub)
+    label.input(ui_handler(lambda s, t: check(ctx, s, t)), [sel, label], verdict, api_name="check_label")
 
-    def _after_change(st):
-        _, items, head, _ = open_demo(ctx, st["demo_id"])
-        return items, head, wb.skill_frequency_figure(ctx.ws.demos()), wb.coverage_figure(ctx.ws.demos())
+    # Every write shows its status line, then everything that depends on the store, read again.
+    def _then_refresh(event: Any) -> None:
+        event.success(
+            ui_handler(lambda s, cam, *f: after_write(ctx, s, cam, *f)),
+            [sel, camera, *filters],
+            demo_out + kf_out + store_out,
+        )
 
-    refresh = [strip, header, freq, cov]
-    save_b.click(
-        ui_handler(lambda st, t: save(ctx, st, t)), [state, label], [state, status], api_name="save_label"
-    ).success(ui_handler(_after_change), state, refresh)
-    undo_b.click(ui_handler(lambda st: undo(ctx, st)), state, [state, status]).success(
-        ui_handler(_after_change), state, refresh
-    ).success(ui_handler(lambda st: keyframe(ctx, st, st["k"])[1]), state, label)
-    redo_b.click(ui_handler(lambda st: redo(ctx, st)), state, [state, status]).success(
-        ui_handler(_after_change), state, refresh
-    ).success(ui_handler(lambda st: keyframe(ctx, st, st["k"])[1]), state, label)
-    review_b.click(ui_handler(lambda st: reviewed(ctx, st)), state, [state, status]).success(
-        ui_handler(_after_change), state, refresh
+    _then_refresh(
+        save_b.click(ui_handler(lambda s, t: save(ctx, s, t)), [sel, label], status, api_name="save_label")
     )
-    flag_b.click(
-        ui_handler(lambda st, f, n: flag(ctx, st, f, n)), [state, flag_c, flag_note], [state, status]
-    ).success(ui_handler(_after_change), state, refresh)
+    _then_refresh(undo_b.click(ui_handler(lambda s: undo(ctx, s)), sel, status))
+    _then_refresh(redo_b.click(ui_handler(lambda s: redo(ctx, s)), sel, status))
+    _then_refresh(review_b.click(ui_handler(lambda s: reviewed(ctx, s)), sel, status))
+    _then_refresh(
+        flag_b.click(ui_handler(lambda s, f, n: flag(ctx, s, f, n)), [sel, flag_c, flag_note], status)
+    )
     export_b.click(ui_handler(lambda: export(ctx)), None, export_f)
 
 
