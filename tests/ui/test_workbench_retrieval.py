@@ -72,9 +72,12 @@ def test_edit_plan_exclude_and_pin(ws, session):
         wb.set_plan(session, "Jump[a]")
     wb.set_plan(session, "Reach[red_block], Grasp[red_block]")
     assert session.plan_source == "given" and len(session.plan) == 2
+    _, _, diff = wb.build_prompt_view(ws, session)  # the edit cleared the ranking: it retrieves again
     _, _, diff = wb.build_prompt_view(ws, session)
-    _, _, diff = wb.build_prompt_view(ws, session)
-    session.ablation = "bs"
+    session.ablation = "bs"  # the ranking was made for sa-icl: Build prompt refuses it
+    with pytest.raises(DRError, match="stale ranking .*configuration sa-icl; it is now bs.*press Retrieve"):
+        wb.build_prompt_view(ws, session)
+    wb.retrieve(ws, session)
     text, _, diff = wb.build_prompt_view(ws, session)
     assert "skill-action pairs" not in text
 
@@ -191,3 +194,190 @@ def test_the_coverage_view_names_gap_tokens_no_demo_holds():
         "B:Close->Close",
         "V:Press",
     ]
+
+
+# -- the tab's state model: each stage knows what it was computed from ------------------------
+
+
+def _sel(s, **changes):
+    return wb.Selection(**{**s.selection().__dict__, **changes})
+
+
+def test_a_new_scene_clears_what_the_old_one_derived_and_retrieve_needs_its_own_plan(ws):
+    s = wb.RetrievalSession()
+    wb.load_scene(ws, s, "turn_tap", 0, None)
+    old_plan = wb.run_planner(ws, s)
+    wb.retrieve(ws, s)
+    wb.build_prompt_view(ws, s)
+    wb.run_llm(ws, s)
+    assert set(s.bases) == set(wb.STAGES) - {"whatif"}
+    wb.load_scene(ws, s, "put_toilet_roll_on_stand", 0, None)
+    assert s.plan == [] and s.ranking == [] and s.prompt is None and s.reply == "" and s.strip is None
+    assert s.bases == {} and s.cleared.startswith(
+        "cleared the S_hat, ranking, prompt and reply of turn_tap seed 0"
+    )
+    states = wb.status(ws, s, _sel(s, plan_text=""))
+    assert (
+        states["plan"].state == "empty"
+        and "no plan for put_toilet_roll_on_stand seed 0 variation" in states["plan"].note
+    )
+    # Retrieve with an empty S_hat refuses (it used to rank with the old task's plan).
+    with pytest.raises(DRError, match="no plan for put_toilet_roll_on_stand seed 0 .*yet: press Run planner"):
+        wb.retrieve_for(ws, s, _sel(s, plan_text=""))
+    assert s.ranking == [] and "no plan" in s.retrieve_error
+    new_plan = wb.run_planner(ws, s)
+    assert new_plan != old_plan
+    rows, coverage = wb.retrieve_for(ws, s, _sel(s, plan_text=new_plan))
+    assert rows and s.bases["ranking"].plan == tuple(str(x) for x in s.plan)
+
+
+def test_a_changed_selection_marks_every_stage_stale_and_no_step_uses_them(ws):
+    s = wb.RetrievalSession()
+    wb.load_scene(ws, s, "turn_tap", 0, None)
+    plan = wb.run_planner(ws, s)
+    wb.retrieve(ws, s)
+    wb.build_prompt_view(ws, s)
+    other = _sel(s, task="put_toilet_roll_on_stand", variation=None)
+    states = wb.status(ws, s, other)
+    assert states["scene"].stale and "press Load scene" in states["scene"].note
+    for st in ("plan", "ranking", "prompt"):
+        assert states[st].stale and states[st].note.startswith(
+            f"computed for {s.scene}; the selection is now"
+        )
+    for step in (
+        lambda: wb.run_planner(ws, s, other),
+        lambda: wb.retrieve_for(ws, s, other),
+        lambda: wb.build_prompt_view(ws, s, sel=other),
+        lambda: wb.run_llm(ws, s, other),
+    ):
+        with pytest.raises(DRError, match="the loaded scene is turn_tap seed 0 .* press Load scene"):
+            step()
+    assert s.prompt is not None and s.reply == ""  # nothing changed
+    # The plan edited, the configuration or the excluded ids changed: the ranking is stale.
+    for changes, why in (
+        (
+            {"plan_text": "Reach[tap_left], Grasp[tap_left]"},
+            "S_hat now reads Reach[tap_left], Grasp[tap_left]",
+        ),
+        ({"plan_text": "Jump[a]"}, "the S_hat text no longer parses"),
+        ({"ablation": "cdl"}, "configuration sa-icl; it is now cdl"),
+        ({"exclude": (s.ranking[0][2],)}, f"the excluded ids are now {s.ranking[0][2]}"),
+    ):
+        sel = _sel(s, **changes)
+        states = wb.status(ws, s, sel)
+        assert states["ranking"].stale and why in states["ranking"].note, states["ranking"].note
+        assert states["prompt"].stale
+        with pytest.raises(
+            DRError, match="Run LLM would use a stale ranking .*press Retrieve, then Build prompt"
+        ):
+            wb.run_llm(ws, s, sel)
+    assert wb.status(ws, s, _sel(s, plan_text=plan))["prompt"].state == "current"
+
+
+def test_slow_steps_report_their_stages(ws):
+    s = wb.RetrievalSession()
+    stages: list[str] = []
+    with wb.running(s, "Load scene", stages.append):
+        wb.load_scene(ws, s, "turn_tap", 0, None)
+    wb.run_planner(ws, s)
+    with wb.running(s, "Run LLM", stages.append) as job:
+        assert s.job is job
+        wb.run_llm(ws, s)  # no prompt yet: it retrieves and builds one first
+    assert s.job is None
+    text = "\n".join(stages)
+    for stage in (
+        "resetting turn_tap to seed 0",
+        "building the predictor",
+        "ranking ",
+        "building the prompt",
+        "asking scripted (script): prefill of",
+        "placing the reply's actions",
+    ):
+        assert stage in text, text
+
+
+def test_stop_cancels_the_llm_request_and_keeps_nothing(ws):
+    import threading
+
+    from dr_core.llm.base import BaseClient
+    from dr_core.llm.exceptions import LLMCancelledError
+
+    class Thinking(BaseClient):
+        name, model = "slow", "thinking"
+
+        def __init__(self):
+            super().__init__()
+            self.in_flight, self.cancelled = threading.Event(), threading.Event()
+            self.thread = None
+
+        def _generate(self, messages, settings, constraint):
+            self.in_flight.set()
+            self.cancelled.wait(timeout=60)
+            raise LLMCancelledError("slow (thinking): request cancelled")
+
+        def cancel(self, thread=None):
+            self.thread = thread
+            self.cancelled.set()
+            return True
+
+    s = wb.RetrievalSession()
+    wb.load_scene(ws, s, "turn_tap", 0, None)
+    wb.run_planner(ws, s)
+    wb.build_prompt_view(ws, s)
+    llm = Thinking()
+    ws.use_llm(llm)
+    errors: list[BaseException] = []
+
+    def ask():
+        try:
+            with wb.running(s, "Run LLM"):
+                wb.run_llm(ws, s)
+        except BaseException as e:  # noqa: BLE001 - the thread's outcome, checked below
+            errors.append(e)
+
+    t = threading.Thread(target=ask)
+    t.start()
+    assert llm.in_flight.wait(timeout=60)
+    assert wb.stop(s).startswith("**Stopped** Run LLM at: asking slow (thinking)")
+    t.join(timeout=60)
+    assert llm.thread == t.ident  # only the request of this step's thread
+    assert len(errors) == 1 and isinstance(errors[0], wb.Cancelled), errors
+    assert s.reply == "" and "reply" not in s.bases and s.job is None
+    assert wb.stop(s) == "nothing is running"
+
+
+def test_a_second_step_is_refused_while_one_runs(ws):
+    s = wb.RetrievalSession()
+    with wb.running(s, "Retrieve"):
+        with pytest.raises(DRError, match="Retrieve is still running .*wait for it or press Stop"):
+            with wb.running(s, "Run LLM"):
+                pass
+
+
+def test_the_heat_strip_explains_token_pieces():
+    from ui import heat_strip
+
+    cell = {
+        "action": 0,
+        "field": "ix",
+        "value": 25,
+        "start": 2,
+        "end": 4,
+        "prob": 0.6,
+        "allowed": [-99, 99],
+        "alternatives": [
+            {"text": "25", "prob": 0.6, "inside": True},
+            {"text": "2…", "prob": 0.2, "inside": True},
+            {"text": "-…", "prob": 0.1, "inside": True},
+        ],
+        "tokens": ["2", "5"],
+        "grammar_allowed_tokens": [],
+        "grammar_mass": None,
+    }
+    out = heat_strip.render({"reply": "[[25]]", "integers": [cell], "note": ""})
+    assert "a number that starts with 2 whose remaining digits were never decoded" in out
+    assert "the start of a negative offset" in out
+    assert 'title="a token piece: a number starting with 2' in out and 'title="a minus sign' in out
+    assert '<div class="grid">' in out  # the grid scrolls inside its own box
+    stale = heat_strip.render({"reply": "[[25]]", "integers": [cell], "note": ""}, stale="computed for x")
+    assert "stale:</b> computed for x" in stale
