@@ -33,6 +33,16 @@ OUTCOMES = (
     "stopped",
 )
 
+# What an episode is doing, as ``on_stage(stage, step)`` reports it: ``reset`` once the env
+# has reset (step 0), ``deciding`` while the predictor works out the actions from step
+# ``step`` on, ``stepping`` while the env executes step ``step``.
+STAGES = ("reset", "deciding", "stepping")
+
+
+class EpisodeStopped(DRError):
+    """Raised from inside an env step (e.g. by a controller tick hook) to end it now: the
+    episode ends as ``stopped`` with the steps completed before it."""
+
 
 @dataclass(frozen=True, kw_only=True)
 class StepRecord:
@@ -120,13 +130,15 @@ def run_episode(
     stop: threading.Event | None = None,
     on_step: Callable[[StepRecord, Any], None] | None = None,
     on_decision: Callable[[Decision], None] | None = None,
+    on_stage: Callable[[str, int], None] | None = None,
 ) -> EpisodeResult:
     """Run one episode of ``env``'s task with ``predictor``.
 
     ``state`` resets to a stored initial state (the evaluation replays them); ``stop`` ends the
     episode between steps and discards a decision that returns after it was set (outcome
-    ``stopped``); ``on_step(record, observation)`` and ``on_decision`` stream progress
-    (the dashboard's live view).
+    ``stopped``), and an env step that raises :class:`EpisodeStopped` ends it at once;
+    ``on_step(record, observation)``, ``on_decision`` and ``on_stage(stage, step)`` (see
+    :data:`STAGES`) stream progress (the dashboard's live view).
     """
     if requery_every is not None and requery_every < 1:
         raise DRError(
@@ -137,6 +149,8 @@ def run_episode(
     limit = max_steps if max_steps is not None else getattr(task, "max_steps", 25)
     descriptions, obs = env.reset(seed=seed, variation=variation, state=state)
     instruction = descriptions[0] if descriptions else task.description
+    if on_stage is not None:
+        on_stage("reset", 0)
     codec = predictor.codec
     steps: list[StepRecord] = []
     decisions: list[Decision] = []
@@ -168,6 +182,8 @@ def run_episode(
                 step=len(steps),
                 executed=tuple(s.action for s in steps),
             )
+            if on_stage is not None:
+                on_stage("deciding", len(steps) + 1)
             decision = predictor.predict(query)
             decisions.append(decision)
             if stop is not None and stop.is_set():
@@ -187,9 +203,17 @@ def run_episode(
         action, skill = queue.pop(0)
         since_query += 1
         position, quat, grip = codec.decode(action)
+        if on_stage is not None:
+            on_stage("stepping", len(steps) + 1)
         ts = time.perf_counter()
         try:
             obs, reward, terminate = env.step((position, quat, grip))
+        except EpisodeStopped:
+            return finish(
+                False,
+                "stopped",
+                f"stopped by the user during step {len(steps) + 1} ({len(steps)} step(s) done)",
+            )
         except DRError as e:
             return finish(False, "env_error", f"step {len(steps) + 1}: {e}")
         info = getattr(env, "last_step_info", None)

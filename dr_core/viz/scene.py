@@ -137,9 +137,12 @@ class MujocoViserScene:
         server: a ``viser.ViserServer``.
         model: the ``mujoco.MjModel`` to draw.
         max_geom_group: geoms in a higher group (MuJoCo's collision-only groups) are skipped.
+        pose: where the bodies are drawn first: anything with ``xpos`` and ``xquat`` (wxyz),
+            e.g. the ``MjData`` after a reset. Without it every body starts at the origin
+            until the first :meth:`update`, which shows the arm folded into its base.
     """
 
-    def __init__(self, server: Any, model: Any, max_geom_group: int = 2):
+    def __init__(self, server: Any, model: Any, max_geom_group: int = 2, pose: Any = None):
         import mujoco
 
         self.server = server
@@ -163,7 +166,13 @@ class MujocoViserScene:
                 continue
             b = int(model.geom_bodyid[g])
             if b not in self._bodies:
-                self._bodies[b] = scene.add_frame(f"/world/{self.body_names[b]}", show_axes=False)
+                at = {}
+                if pose is not None:
+                    at = {
+                        "position": tuple(float(x) for x in pose.xpos[b]),
+                        "wxyz": tuple(float(x) for x in pose.xquat[b]),
+                    }
+                self._bodies[b] = scene.add_frame(f"/world/{self.body_names[b]}", show_axes=False, **at)
             scene.add_mesh_simple(
                 f"/world/{self.body_names[b]}/geom{g}",
                 vertices=mesh[0],
@@ -180,6 +189,13 @@ class MujocoViserScene:
     @property
     def num_bodies(self) -> int:
         return len(self._bodies)
+
+    def body_poses(self) -> dict[str, tuple[tuple[float, ...], tuple[float, ...]]]:
+        """Every drawn body's pose as last sent to the browsers: name -> (position, wxyz)."""
+        return {
+            self.body_names[b]: (tuple(float(x) for x in h.position), tuple(float(x) for x in h.wxyz))
+            for b, h in self._bodies.items()
+        }
 
     def update(self, data: Any) -> None:
         """Move every drawn body to its pose in ``data`` (one atomic update)."""

@@ -4,8 +4,15 @@
 :class:`~dr_core.rollout.TrajectoryRecorder` samples the executed motion in sim time, and a
 :class:`~dr_core.viz.player.Playback` shows it at 1x real time (0.25x-4x, pause, seek), so an
 episode computed in two seconds is still watched at its true speed; the outcome is told when the
-playback reaches it. A finished run is saved as a recording (``<library>/recordings/*.npz``)
-that any session can replay later in the same view.
+playback reaches it. A finished or stopped run is saved as a recording
+(``<library>/recordings/*.npz``) that any session can replay later in the same view.
+
+The scene is drawn at the episode's start pose before the first decision, so the view shows the
+arm from its first frame. The tab's status line and the view's overlay are both written from
+one :class:`RolloutStatus` reading of the job, so they tell the same step, stage and outcome; the
+episode reports its stage (deciding, executing step k) as it goes, and, when the sim is slower
+than real time, by how much. Stop ends the step in progress at the next control tick and
+cancels the LLM request of the episode's thread, including one it starts after Stop.
 
 One viser server serves every browser session: the view says which run it shows, and each tab
 says when that run is another session's.
@@ -17,18 +24,32 @@ import itertools
 import re
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
 from dr_core.exceptions import DRError
-from dr_core.rollout import EpisodeResult, RecordedTrajectory, StepRecord, TrajectoryRecorder, run_episode
+from dr_core.rollout import (
+    EpisodeResult,
+    EpisodeStopped,
+    RecordedTrajectory,
+    StepRecord,
+    TrajectoryRecorder,
+    run_episode,
+)
+from dr_core.workbench.rollout_status import RolloutStatus
 
 STEP_COLUMNS = ["step", "skill", "action", "executed position", "gripper", "status"]
 RECORDINGS_DIR = "recordings"  # under the library folder (always a data root)
 AUTOPLAY_S = 3.0  # a live run nobody polls starts playing after this long
+MIN_STEPPING_S = 0.5  # wall seconds of stepping before the real-time factor is told
+CANCEL_EVERY_S = 0.2  # after Stop, how often a new LLM request of the episode thread is cancelled
+
+Report = Callable[[str], None]  # told each stage of starting a run, e.g. "building the predictor"
 
 
 @dataclass
@@ -61,6 +82,10 @@ class RolloutJob:
     replay_of: str = ""  # a replayed recording's file name (no episode runs)
     replay_meta: dict[str, Any] = field(default_factory=dict)
     decision_poses: list[list[tuple[Any, Any]]] = field(default_factory=list)
+    stage: str = "starting"  # the episode thread's: "starting", dr_core.rollout.STAGES, "finished"
+    stage_step: int = 0
+    _stage_since: float = field(default_factory=time.perf_counter)
+    _stepping_s: float = 0.0  # wall seconds the env spent in the steps before the current one
     _env: Any = None
     _llms: tuple[Any, ...] = ()  # the clients Stop cancels (the predictor's, the planner's)
     _drawn_step: int | None = None
@@ -118,30 +143,64 @@ class RolloutJob:
         verdict = "SUCCESS" if r.success else "STOPPED" if r.outcome == "stopped" else "FAILED"
         return f"{verdict} ({r.outcome}): {r.reason}"
 
-    def progress(self) -> str:
-        if self.error:
-            return f"error: {self.error}"
-        pb = self.playback
-        if self.stop.is_set() and self.running:
-            return "stopping… (the LLM request in flight is cancelled; no further action runs)"
-        if pb is not None and not pb.done:
-            state = "paused" if pb.paused else "playing"
-            total = "" if self.recorder is None or not self.recorder.finished else f" of {pb.duration_s:.1f}"
-            prefix = "replay: " if self.replay_of else "running: "
-            return (
-                f"{prefix}step {self.shown_step()}/{self.max_steps} · {state} {pb.speed:g}× · "
-                f"{pb.position:.1f}{total} s sim time"
-            )
-        if self.result is not None or self.replay_of:
-            text = ("REPLAY " if self.replay_of else "") + self.outcome()
-            if pb is not None and pb.played_wall_s is not None and pb.duration_s > 0:
-                text += f" · sim time {pb.duration_s:.1f} s, played in {pb.played_wall_s:.1f} s"
-            if self.recording is not None and not self.replay_of:
-                text += f" · recorded to {self.recording.name}"
-            return text
-        return f"running: step {len(self.steps)}/{self.max_steps}, {time.time() - self.started:.0f} s"
+    def enter_stage(self, stage: str, step: int) -> None:
+        """The episode thread moved on (run_episode's ``on_stage``, then "finished")."""
+        now = time.perf_counter()
+        if self.stage == "stepping":
+            self._stepping_s += now - self._stage_since
+        self.stage, self.stage_step, self._stage_since = stage, int(step), now
 
-    def step_rows(self) -> list[list[Any]]:
+    def realtime(self) -> float | None:
+        """Sim seconds per wall second while the env stepped (decisions excluded); None until
+        enough stepping was timed, for a replay, and without a recorder (RLBench)."""
+        if self.recorder is None or self.replay_of:
+            return None
+        wall = self._stepping_s
+        if self.stage == "stepping":
+            wall += time.perf_counter() - self._stage_since
+        if wall < MIN_STEPPING_S:
+            return None
+        return self.recorder.duration_s / wall
+
+    def status(self) -> RolloutStatus:
+        """The run now: what the tab's status line and the view's overlay both say."""
+        pb = self.playback
+        ended = self.result is not None or bool(self.replay_of)
+        recorded = self.recorder is not None and bool(self.recorder.finished)
+        return RolloutStatus(
+            title=f"Replay of {self.replay_of}" if self.replay_of else self.label.capitalize(),
+            instruction=self.instruction,
+            step=self.shown_step(),
+            max_steps=self.max_steps,
+            stage=self.stage,
+            stage_step=self.stage_step,
+            predictor=self.predictor_name,
+            replay=bool(self.replay_of),
+            playing=pb is not None and not pb.done,
+            paused=pb is not None and pb.paused,
+            speed=pb.speed if pb is not None else None,
+            position_s=pb.position if pb is not None else self.sim_time_s(),
+            duration_s=(pb.duration_s if pb is not None else self.sim_time_s()) if recorded else None,
+            realtime=self.realtime(),
+            stopping=self.stop.is_set() and self.running,
+            outcome=self.outcome() if ended and (pb is None or pb.done) else "",
+            played_wall_s=pb.played_wall_s if pb is not None else None,
+            recording=self.recording.name if self.recording is not None else "",
+            error=self.error,
+            elapsed_s=time.time() - self.started,
+        )
+
+    def progress(self) -> str:
+        """The tab's status line (the same reading as :meth:`overlay`)."""
+        return self.status().text()
+
+    def overlay(self) -> str:
+        """What the 3D view prints over the scene (the same reading as :meth:`progress`)."""
+        return self.status().overlay()
+
+    def step_rows(self, upto: int | None = None) -> list[list[Any]]:
+        """The steps the viewer has seen (or the first ``upto``, e.g. a status's step)."""
+        n = self.shown_step() if upto is None else upto
         return [
             [
                 s.step,
@@ -151,25 +210,12 @@ class RolloutJob:
                 "open" if s.gripper_open else "closed",
                 s.status,
             ]
-            for s in self.steps[: self.shown_step()]
+            for s in self.steps[:n]
         ]
 
-    def images(self) -> list[np.ndarray]:
-        return [s.image for s in self.snapshots[: self.shown_step()] if s.image is not None]
-
-    def overlay(self) -> str:
-        """What the 3D view prints over the scene: which run, its instruction, where it is, how it ended."""
-        pb = self.playback
-        where = f"step {pb.step()}/{self.max_steps} · {pb.position:.1f} s · {pb.speed:g}×" if pb else ""
-        if pb is not None and pb.paused and not pb.done:
-            where += " · paused"
-        head = f"**{'Replay of ' + self.replay_of if self.replay_of else self.label.capitalize()}**"
-        lines = [head, f"*{self.instruction}*", where]
-        if pb is not None and pb.done and (self.result is not None or self.replay_of):
-            lines.append(f"**{self.outcome()}**")
-        elif self.stop.is_set():
-            lines.append("**stopping…**")
-        return "  \n".join(x for x in lines if x)
+    def images(self, upto: int | None = None) -> list[np.ndarray]:
+        n = self.shown_step() if upto is None else upto
+        return [s.image for s in self.snapshots[:n] if s.image is not None]
 
 
 class RolloutRunner:
@@ -183,11 +229,13 @@ class RolloutRunner:
         self._live: RolloutJob | None = None  # the job the shared 3D view shows
         self._ids = itertools.count(1)
         self._overlay: Any = None
+        self._overlay_text = ""
         if self.server is not None:
             from dr_core.viz.scene import WORKSPACE_HI, WORKSPACE_LO, frame_camera
 
             frame_camera(self.server, WORKSPACE_LO, WORKSPACE_HI)  # before any browser connects
-            self._overlay = self.server.gui.add_markdown("**No run yet** — press Run in the Rollout tab")
+            self._overlay_text = "**No run yet** — press Run in the Rollout tab"
+            self._overlay = self.server.gui.add_markdown(self._overlay_text)
 
     # -- the shared view -----------------------------------------------------------------------
     @property
@@ -196,6 +244,11 @@ class RolloutRunner:
 
     def live_scene(self) -> Any:
         return self._live._scene if self._live is not None else None
+
+    @property
+    def overlay_text(self) -> str:
+        """What the 3D view's overlay shows now (the markdown every browser is sent)."""
+        return self._overlay_text
 
     def view_note(self, job: RolloutJob | None) -> str:
         """Whose run the shared 3D view shows, as seen from the session holding ``job``."""
@@ -221,6 +274,24 @@ class RolloutRunner:
             old.playback.halt()  # its session keeps the text and images; the view is the new run's
         self._live = job
 
+    def _set_overlay(self, text: str) -> None:
+        """Send ``text`` to the view's overlay when it changed (the caller holds the lock)."""
+        if self._overlay is not None and text != self._overlay_text:
+            self._overlay_text = text
+            self._overlay.content = text
+
+    def _refresh_overlay(self, job: RolloutJob) -> None:
+        self.publish(job)
+
+    def publish(self, job: RolloutJob) -> RolloutStatus:
+        """Read ``job`` once, show that reading in the 3D view's overlay (if the view is the
+        job's) and return it: the tab writes its status line from the same reading."""
+        with self._lock:
+            status = job.status()
+            if job is self._live:
+                self._set_overlay(status.overlay())
+        return status
+
     def _render(self, job: RolloutJob, frames: Any, i: int) -> None:
         """Show frame ``i`` of ``job`` in the 3D view, if the view is still ``job``'s."""
         if job is not self._live or job._scene is None:
@@ -239,15 +310,17 @@ class RolloutRunner:
                 d = decisions[step - 1] if 0 < step <= len(decisions) else 0
                 if d < len(job.decision_poses):
                     job._scene.show_waypoints(job.decision_poses[d])
-            if self._overlay is not None:
-                self._overlay.content = job.overlay()
+            self._set_overlay(job.overlay())
 
-    def _new_scene(self, job: RolloutJob, model: Any) -> None:
+    def _new_scene(self, job: RolloutJob, model: Any, pose: Any) -> None:
+        """Draw ``model`` for ``job``, every body at ``pose`` (``xpos``/``xquat``, e.g. the
+        episode's reset MjData), and frame the view on it."""
         from dr_core.viz import MujocoViserScene
 
         with self._lock:
             self.server.scene.reset()
-            job._scene = MujocoViserScene(self.server, model)
+            job._scene = MujocoViserScene(self.server, model, pose=pose)
+        job._scene.frame(pose)
 
     # -- runs ----------------------------------------------------------------------------------
     def start(
@@ -262,9 +335,13 @@ class RolloutRunner:
         variation: int | None = None,
         speed: float = 1.0,
         record: bool = True,
+        report: Report | None = None,
     ) -> RolloutJob:
+        """Start an episode in a background thread and return its job at once; ``report`` is
+        told each stage of the start (building the scene, the predictor, the 3D view)."""
         from dr_core.viz.player import check_speed
 
+        say = report or (lambda _text: None)
         speed = check_speed(speed)
         if self.server is not None and self._live is not None and self._live.running:
             # One 3D view serves every browser session: two live rollouts would draw over each other.
@@ -272,6 +349,7 @@ class RolloutRunner:
                 f"the 3D view is showing another rollout ({self._live.task}, seed {self._live.seed}); "
                 "wait for it to finish or stop it"
             )
+        say(f"building the {env_backend} scene of {task}")
         if env_backend == "mujoco":
             env = self.ws.make_env(task, cameras=("front",), image_size=(192, 192))
         else:
@@ -280,6 +358,7 @@ class RolloutRunner:
         try:
             # The episode's instruction and variation, known before it runs: the oracle plan
             # follows the variation, and the tab shows the instruction.
+            say(f"resetting the scene (seed {seed})")
             descriptions, _ = env.reset(seed=seed, variation=variation)
             variation = int(env.get_state().get("variation") or 0)
             if mirrored:
@@ -291,6 +370,7 @@ class RolloutRunner:
             # ablation, on the Settings tab's backends, built by the factory dr eval uses.
             from dr_core import methods
 
+            say(f"building the predictor {predictor}")
             choice = f"{predictor}/{ablation or 'sa-icl'}" if predictor in ("icl", "recompose") else predictor
             method = methods.session_method(methods.parse_method(choice), self.ws)
             view = methods.method_view(method, self.ws)
@@ -318,17 +398,28 @@ class RolloutRunner:
         )
         if mirrored:
             job.recorder = TrajectoryRecorder()
-            env.controller.hooks.append(job.recorder)
+
+            def stop_hook(*_: Any) -> None:
+                # Every control tick of a step: Stop ends the motion now, not at the step's end.
+                if job.stop.is_set() and job.stage == "stepping":
+                    raise EpisodeStopped(f"stopped by the user during step {job.stage_step}")
+
+            env.controller.hooks.extend([job.recorder, stop_hook])
         if self.server is not None and mirrored:
+            say("drawing the scene in the 3D view")
             self._take_view(job)
-            self._new_scene(job, env.sim.model)
+            # Posed as the reset left it (the episode's own reset gives the same pose): the
+            # view shows the whole arm before the first decision, not bodies at the origin.
+            self._new_scene(job, env.sim.model, env.sim.data)
+
+        def on_stage(stage: str, step: int) -> None:
+            if stage == "reset" and job.recorder is not None:
+                job.recorder.start(env.sim.data)  # the start pose at sim time 0, before step 1
+                job.recorder.step = 1
+            job.enter_stage(stage, step)
+            self._refresh_overlay(job)
 
         def on_decision(decision: Any) -> None:
-            if job.recorder is not None and not len(job.recorder):
-                job.recorder.start(env.sim.data)  # the episode reset: its sim time 0
-                job.recorder.step = 1
-                if job._scene is not None:
-                    job._scene.frame(env.sim.data)
             job.decision_poses.append([self.ws.codec.decode(a)[:2] for a in decision.actions])
 
         def on_step(record: StepRecord, obs: Any) -> None:
@@ -351,16 +442,19 @@ class RolloutRunner:
                     stop=job.stop,
                     on_step=on_step,
                     on_decision=on_decision,
+                    on_stage=on_stage,
                 )
             except DRError as e:
                 job.error = str(e)
             except Exception as e:  # noqa: BLE001 - a background thread must report, not die silently
                 job.error = f"{type(e).__name__}: {e}"
             finally:
+                job.enter_stage("finished", len(job.steps))
                 if job.recorder is not None:
                     job.recorder.finished = True
                     if job.stop.is_set() and job.playback is not None:
                         job.playback.halt()  # Stop: the view stops where it is
+                    # A stopped run is kept too: its recording says STOPPED and has the steps it ran.
                     if record and job.result is not None and len(job.recorder):
                         try:
                             job.recording = self.save_recording(job)
@@ -369,8 +463,7 @@ class RolloutRunner:
                 # The renderer's GL context belongs to this thread: release it here. The model
                 # and the snapshots stay for replay.
                 env.close()
-                if job.playback is not None and job.playback.done:
-                    self._refresh_overlay(job)  # e.g. stopped: the view tells the outcome now
+                self._refresh_overlay(job)  # e.g. stopped: the view tells the outcome now
 
         if job._scene is not None:
             from dr_core.viz.player import Playback
@@ -379,8 +472,7 @@ class RolloutRunner:
             if show_demo_paths:
                 paths = {d.id: [kf.gripper_pose.position for kf in d.keyframes] for d in self.ws.demos()[:5]}
                 job._scene.show_demo_paths(paths)
-            if self._overlay is not None:
-                self._overlay.content = f"**{job.label.capitalize()}**  \n*{job.instruction}*  \nthinking…"
+            self._refresh_overlay(job)
         job.thread = threading.Thread(target=work, name=f"rollout-{task}-{seed}", daemon=True)
         job.thread.start()
         if job.playback is not None:
@@ -392,26 +484,42 @@ class RolloutRunner:
         return job
 
     def stop(self, job: RolloutJob) -> str:
-        """Stop ``job`` now: no further action runs, and an LLM request in flight is cancelled
-        where the client can cancel (the worker-process client can)."""
+        """Stop ``job`` now: the step in progress ends at its next control tick (MuJoCo), no
+        further action runs, and the LLM request of the job's thread is cancelled, both the one
+        in flight and any it starts later (one that waited for the shared model, or that follows
+        a retrieval), where the client can cancel (the worker-process client can)."""
         if not job.running:
             if job.playing:
                 job.playback.halt()
                 return "playback stopped"
             return "nothing is running"
         job.stop.set()
-        cancelled = False
-        # The model is shared by every session: cancel only the request this job's thread sent.
-        thread = job.thread.ident if job.thread is not None else None
-        for client in job._llms:
-            cancel = getattr(client, "cancel", None)
-            cancelled = (bool(cancel(thread=thread)) if callable(cancel) else False) or cancelled
+        cancelled = self._cancel_llm(job)
         if job.playback is not None:
             job.playback.halt()
         self._refresh_overlay(job)
+        threading.Thread(target=self._keep_cancelling, args=(job,), name="rollout-stop", daemon=True).start()
+        if cancelled:
+            return "stopping… (the LLM request in flight was cancelled)"
         return "stopping… " + (
-            "(the LLM request in flight was cancelled)" if cancelled else "(after the current motion)"
+            "(the motion in progress ends now)" if job.recorder is not None else "(after the current step)"
         )
+
+    @staticmethod
+    def _cancel_llm(job: RolloutJob) -> bool:
+        # The model is shared by every session: cancel only the request this job's thread sent.
+        thread = job.thread.ident if job.thread is not None else None
+        cancelled = False
+        for client in job._llms:
+            cancel = getattr(client, "cancel", None)
+            cancelled = (bool(cancel(thread=thread)) if callable(cancel) else False) or cancelled
+        return cancelled
+
+    def _keep_cancelling(self, job: RolloutJob) -> None:
+        """After Stop, cancel every LLM request the job's thread starts until it ends."""
+        while job.thread is not None and job.thread.is_alive():
+            self._cancel_llm(job)
+            job.thread.join(timeout=CANCEL_EVERY_S)
 
     def replay(self, job: RolloutJob, step: int) -> np.ndarray | None:
         """Show step ``step`` (1-based) of a finished rollout in the 3D view; returns its image."""
@@ -488,25 +596,18 @@ class RolloutRunner:
                 run_id=next(self._ids),
                 replay_of=name,
                 replay_meta=dict(m),
+                stage="finished",
             )
             job.decision_poses = [[(tuple(p), tuple(q)) for p, q in d] for d in m.get("decision_poses", [])]
             job.recorder = _frames_of(traj)
             self._take_view(job)
-            self._new_scene(job, env.sim.model)
+            self._new_scene(
+                job, env.sim.model, SimpleNamespace(xpos=traj.body_pos[0], xquat=traj.body_quat[0])
+            )
         finally:
             env.close()
-        lo = traj.body_pos[0, 1:].min(axis=0) - 0.12
-        hi = traj.body_pos[0, 1:].max(axis=0) + 0.12
-        lo[2] = max(0.0, lo[2] - 0.12)
-        from dr_core.viz.scene import frame_camera
-
-        frame_camera(self.server, lo, hi, clients=True)
         job.playback = Playback(job.recorder, lambda i: self._render(job, job.recorder, i), speed).start()
         return job
-
-    def _refresh_overlay(self, job: RolloutJob) -> None:
-        if self._overlay is not None and job is self._live:
-            self._overlay.content = job.overlay()
 
     def set_speed(self, job: RolloutJob | None, speed: float) -> None:
         if job is not None and job.playback is not None:

@@ -91,3 +91,23 @@ def test_stop_event(env):
 
     res = run_episode(env, Scripted(env.codec, [[a, a, a]]), seed=0, stop=stop, on_step=on_step)
     assert res.outcome == "stopped" and len(res.steps) == 1 and len(steps) == 1
+
+
+def test_a_step_ended_by_episode_stopped_ends_the_episode_as_stopped(env):
+    """A tick hook that raises EpisodeStopped (the dashboard's Stop) cuts the step in progress;
+    the stages are reported as the episode goes."""
+    from dr_core.rollout import EpisodeStopped
+
+    a, far = hover(env), hover(env, dz=0.1)
+    stages = []
+
+    def tick(sim, *_):
+        if env.steps_taken >= 2:
+            raise EpisodeStopped("stopped during step 2")
+
+    env.controller.hooks.append(tick)
+    res = run_episode(
+        env, Scripted(env.codec, [[far, a, a]]), seed=0, on_stage=lambda s, k: stages.append((s, k))
+    )
+    assert res.outcome == "stopped" and len(res.steps) == 1 and "during step 2" in res.reason
+    assert stages == [("reset", 0), ("deciding", 1), ("stepping", 1), ("stepping", 2)]

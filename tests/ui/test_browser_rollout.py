@@ -266,6 +266,18 @@ def test_stop_during_an_llm_decision_stops_at_once_and_runs_nothing(app, browser
     assert d.find_elements(By.CSS_SELECTOR, "#ro-steps tbody tr td") == [] or not any(
         c.text.strip() for c in d.find_elements(By.CSS_SELECTOR, "#ro-steps tbody td")
     )
+    # The stopped run is recorded (marked stopped, no step) and selected in the list at once.
+    from dr_core.rollout import RecordedTrajectory
+
+    assert job.recording is not None and job.recording.name in ctx.runner.recordings()
+    meta = RecordedTrajectory.load(job.recording).meta
+    assert (meta["verdict"], meta["steps"], meta["outcome"]) == ("STOPPED", 0, "stopped")
+    WebDriverWait(d, 60, poll_frequency=0.3).until(
+        lambda drv: (
+            drv.find_element(By.CSS_SELECTOR, "#ro-recordings input").get_attribute("value")
+            == job.recording.name
+        )
+    )
 
 
 def test_a_second_session_is_told_whose_run_the_view_shows(app, browser):

@@ -102,3 +102,17 @@ def test_the_view_is_framed_on_the_workspace(server):
     assert np.all(np.abs(u) <= 1.0) and np.all(np.abs(v) <= 1.0)  # all of the work area in view...
     assert v.max() - v.min() >= 1.8 and u.max() - u.min() >= 1.0  # ...filling the frame's height
     assert camera_for_box(WORKSPACE_LO, WORKSPACE_HI) == (tuple(pos), tuple(look))
+
+
+def test_the_bodies_are_drawn_at_the_given_pose_from_the_start(server):
+    """Given the reset's MjData, every body is sent posed; without it the arm would sit folded
+    into the origin until the first update (the floating gripper of a fresh run)."""
+    model = mujoco.MjModel.from_xml_string(XML)
+    data = mujoco.MjData(model)
+    data.qpos[0] = np.pi / 2
+    mujoco.mj_forward(model, data)
+    scene = MujocoViserScene(server, model, pose=data)
+    poses = scene.body_poses()
+    assert np.allclose(poses["hand"][0], [0.0, 0.2, 0.5], atol=1e-6)
+    assert np.allclose(poses["arm"][1], data.xquat[model.body("arm").id], atol=1e-6)
+    assert np.allclose(MujocoViserScene(server, model).body_poses()["hand"][0], 0.0)  # the old start
