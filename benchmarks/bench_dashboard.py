@@ -107,8 +107,7 @@ def handlers(library: Path) -> tuple[list[float], list[float]]:
     switch, save = [], []
     for d in demos[:20]:
         t = time.perf_counter()
-        st, *_ = tab.open_demo(ctx, d.id)
-        tab.keyframe(ctx, st, st["k"])
+        tab.open_all(ctx, tab.Selection(), d.id)  # the demo panels and its first keyframe's
         switch.append(time.perf_counter() - t)
     for d in demos[:20]:
         other = next(o for o in sorted(d.keyframes[0].scene) if o not in d.skills[0].objects)

@@ -44,6 +44,11 @@ LIMITS: dict[str, list[str] | None] = {
         "--no-progress",
         "--no-figures",
     ],
+    # Two worker processes each load the embedded model: one episode of one step shows it runs.
+    "dr eval --grid components --seeds 3 --episodes 5 --k-sim 4": [
+        *("--tasks", "@unseen1", "--episodes", "1", "--seeds", "1", "--limit", "1", "--max-steps", "1"),
+        *("--no-progress", "--no-figures"),
+    ],
     "dr eval report": None,
     "dr eval quality": ["--tasks", "@unseen1", "--episodes", "1"],
     "dr eval trace": None,
@@ -68,7 +73,8 @@ LIMITS: dict[str, list[str] | None] = {
     "python3 benchmarks/bench_dashboard.py": None,
     "python3 benchmarks/bench_constraints.py": ["--runs", "1", "--actions", "1"],
     "python3 benchmarks/bench_store_kill.py": ["--kills", "2"],
-    "python3 benchmarks/bench_pickle_bombs.py": None,
+    # The CPU bomb runs until the limit: a short one still shows it is stopped there.
+    "python3 benchmarks/bench_pickle_bombs.py": ["--seconds", "15"],
     "python3 benchmarks/bench_eval.py": ["--tasks", "@unseen1", "--episodes", "1", "--workers", "1"],
     "python3 -m dr_core.llm.probe": ["--tokens", "4"],
     "python3 benchmarks/bench_library_load.py": ["--repeat", "1"],

@@ -164,7 +164,8 @@ def test_a_folder_outside_the_allowed_ones_is_refused_without_hiding_the_run(
     refused = quick_run(d, wait)
     assert refused.startswith(f"Quick run not done: runs folder {elsewhere} is outside the folders"), refused
     assert str(library.resolve()) in refused and "--data-root FOLDER" in refused, refused
-    assert "outside the folders" in toasts(d), toasts(d)
+    # The toast comes with the same answer but is drawn on its own frame: wait for it.
+    WebDriverWait(d, 30).until(lambda drv: "outside the folders" in toasts(drv), toasts(d))
     assert not elsewhere.exists()
     d.find_element(By.ID, "eval-refresh").click()
     wait.until(lambda drv: status(drv).startswith(f"Refresh not done: runs folder {elsewhere} is outside"))
