@@ -57,3 +57,19 @@ def pick_place_demo():
         ["Reach[red_block]", "Grasp[red_block]", "Move[red_block, bin]", "Release[red_block]"],
         [True, True, False, False, True],
     )
+
+
+def pytest_collection_modifyitems(config, items):
+    """Files with the most slow tests first, each file kept whole and in its own order.
+
+    pytest-xdist (``--dist loadfile``) hands whole files to workers in this order: starting the
+    long ones (the README's commands, the browser tests) first keeps one worker from being left
+    with a long file after the other has finished.
+    """
+    slow: dict[str, int] = {}
+    for item in items:
+        slow.setdefault(item.nodeid.split("::")[0], 0)
+        if item.get_closest_marker("slow") is not None:
+            slow[item.nodeid.split("::")[0]] += 1
+    first_seen = {f: i for i, f in enumerate(slow)}
+    items.sort(key=lambda it: (-slow[it.nodeid.split("::")[0]], first_seen[it.nodeid.split("::")[0]]))

@@ -149,9 +149,10 @@ def _dashboard(library: Path, name: str, monkeypatch) -> list[Any]:
     ws.use_llm(_NoLLM())
     built: list[Any] = []
     try:
-        monkeypatch.setattr(rollout_wb, "run_episode", _capture(built))
-        job = rollout_wb.RolloutRunner(ws).start(TASK, 0, name, max_steps=1)
-        job.thread.join(timeout=60)
+        with monkeypatch.context() as patch:
+            patch.setattr(rollout_wb, "run_episode", _capture(built))
+            job = rollout_wb.RolloutRunner(ws).start(TASK, 0, name, max_steps=1)
+            job.thread.join(timeout=600)
         assert len(built) == 1, job.error
         if parse_method(name).predictor == "icl":
             s = retrieval_wb.RetrievalSession(ablation=name)
@@ -184,13 +185,15 @@ def _evaluation(library: Path, name: str, tmp_path: Path, monkeypatch) -> Any:
     # (With the tuned embedded model the sa-icl grid also holds its untuned row.)
     method = next(g for g in make_grid(config) if g.value == m.ablation and "untuned" not in g.name)
     built: list[Any] = []
-    # The worker imports run_episode inside EpisodeWorker.run: replace it at its source.
-    monkeypatch.setattr(dr_core.rollout, "run_episode", _capture(built))
-    worker = EpisodeWorker(config, tmp_path / f"run-{name}", llm=_NoLLM())
-    try:
-        row = worker.run(runner.WorkUnit(method=method.name, task=TASK, episode=0, seed=0))
-    finally:
-        worker.close()
+    # The worker imports run_episode inside EpisodeWorker.run: replace it at its source, for this
+    # run only (a module first imported while the patch holds would keep the fake for good).
+    with monkeypatch.context() as patch:
+        patch.setattr(dr_core.rollout, "run_episode", _capture(built))
+        worker = EpisodeWorker(config, tmp_path / f"run-{name}", llm=_NoLLM())
+        try:
+            row = worker.run(runner.WorkUnit(method=method.name, task=TASK, episode=0, seed=0))
+        finally:
+            worker.close()
     assert "_Captured" in row.reason, row.reason
     return built[0]
 

@@ -36,7 +36,8 @@ class LLMSpec:
     (default: the shipped LoRA adapter), "untuned" or a ``dr train-embedded`` output folder /
     ``lora.npz`` (:func:`dr_core.llm.embedded.resolve_model`). runtime: the embedded model's
     runtime (auto, llama-cpp, transformers). threads / n_ctx: llama.cpp's CPU threads (default:
-    all cores, or ``DR_LLM_THREADS``) and context. record_path / record_mode: wrap the client
+    decided per request by :func:`dr_core.llm.threads.decide_threads`, or ``DR_LLM_THREADS``) and
+    context. record_path / record_mode: wrap the client
     in a :class:`~dr_core.llm.recording.RecordingClient`.
     """
 

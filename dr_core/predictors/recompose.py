@@ -35,8 +35,8 @@ from dr_core.predictors.base import (
     planner_details,
 )
 from dr_core.predictors.selection import SELECTIONS
-from dr_core.prompting.relative import held_after
 from dr_core.skills import SkillLabel
+from dr_core.skills.constraints import held_after
 
 
 @dataclass(frozen=True, kw_only=True)

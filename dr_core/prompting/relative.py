@@ -26,7 +26,8 @@ import numpy as np
 from dr_core.actions import ActionCodec
 from dr_core.data.records import Demo, DiscreteAction
 from dr_core.prompting.parser import ParseIssue, ParseResult, non_ascii_digit, too_long
-from dr_core.skills import SkillLabel, default_vocabulary
+from dr_core.skills import SkillLabel
+from dr_core.skills.constraints import held_after
 from dr_core.skills.labels import as_label
 
 PREVIOUS = "previous"  # the reference of a held or missing anchor: the last action's position
@@ -47,16 +48,6 @@ def anchor_of(skill: SkillLabel, held: str | None) -> str | None:
     gripper (the action then moves relative to the previous one)."""
     anchor = skill.objects[-1]
     return None if anchor == held else anchor
-
-
-def held_after(skill: SkillLabel, held: str | None) -> str | None:
-    """The object in the gripper after ``skill``: Grasp takes its object, Release lets go."""
-    vocab = default_vocabulary()
-    if skill.verb == vocab.grasp_verb:
-        return skill.objects[0]
-    if skill.verb == vocab.release_verb:
-        return None
-    return held
 
 
 def _voxel(codec: ActionCodec, position: Sequence[float]) -> np.ndarray:

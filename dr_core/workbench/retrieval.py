@@ -453,7 +453,7 @@ def _plan_status(ws: Any, s: RetrievalSession, sel: Selection, b: Basis | None, 
     return StageStatus("plan", "current", f"{plan_source_label(s.plan_source)} for {s.scene}")
 
 
-def _usable(ws: Any, s: RetrievalSession, sel: Selection, stage: str, action: str) -> str:
+def require_usable(ws: Any, s: RetrievalSession, sel: Selection, stage: str, action: str) -> str:
     """The state of ``stage`` for a step (``action``) that builds on it: ``current`` or
     ``empty``; raises when it, or a stage it depends on, is stale or failed."""
     states = status(ws, s, sel)
@@ -743,7 +743,7 @@ def build_prompt_view(
     a ranking it retrieves first; a stale or failed ranking is refused."""
     sel = sel or s.selection()
     _require_scene(s, sel)
-    if _usable(ws, s, sel, "ranking", "Build prompt") == "empty":
+    if require_usable(ws, s, sel, "ranking", "Build prompt") == "empty":
         retrieve_for(ws, s, sel)
     _step("building the prompt from the ranked demos")
     p = _predictor(ws, s)
@@ -803,7 +803,7 @@ def run_llm(ws: Any, s: RetrievalSession, sel: Selection | None = None) -> tuple
     it builds one; a stale one is refused."""
     sel = sel or s.selection()
     _require_scene(s, sel)
-    if _usable(ws, s, sel, "prompt", "Run LLM") == "empty":
+    if require_usable(ws, s, sel, "prompt", "Run LLM") == "empty":
         build_prompt_view(ws, s, sel=sel)
     assert s.prompt is not None
     total = dict((r[0], r[1]) for r in s.prompt_tokens).get("total")
@@ -986,7 +986,7 @@ def run_whatif(
 
     sel = sel or s.selection()
     _require_scene(s, sel)
-    state = _usable(ws, s, sel, "reply", "The what-if")
+    state = require_usable(ws, s, sel, "reply", "The what-if")
     if s.prompt is None:
         raise DRError("build the prompt and run the LLM once first, then edit the prompt for a what-if")
     if not user.strip():

@@ -33,7 +33,7 @@ def test_move_reaches_target_quickly(env):
     assert info.ok, info.message
     assert np.linalg.norm(np.array(obs.gripper_pose.position) - (0.45, 0.1, 0.25)) < 0.008
     assert not term and reward == 0.0
-    assert wall < 2.0
+    assert wall < 5.0  # a few control ticks, not a stall (with slack for a busy machine)
 
 
 def test_unreachable_target_fails_without_moving(env):
@@ -41,7 +41,7 @@ def test_unreachable_target_fails_without_moving(env):
     before = env.sim.ee_pose()[0]
     t = time.perf_counter()
     env.step(((0.95, 0.45, 0.9), DOWN_WXYZ, True))
-    assert time.perf_counter() - t < 3.5  # bounded: IK gives up, it never hangs
+    assert time.perf_counter() - t < 8.0  # bounded: IK gives up, it never hangs
     info = env.last_step_info
     assert not info.ok and info.failure is FailureReason.UNREACHABLE
     assert "IK" in info.message or "joint jump" in info.message

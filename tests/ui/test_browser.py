@@ -152,6 +152,9 @@ def test_label_edit_persists_and_rollout_runs(server, browser, tmp_path):
     d.switch_to.frame(frame)
     WebDriverWait(d, 30).until(lambda drv: "Connected" in drv.find_element(By.TAG_NAME, "body").text)
     d.switch_to.default_content()
+    # The view is up: drop it, since headless Chromium draws its WebGL in software, which holds
+    # up every later step of this page on a busy machine.
+    d.execute_script("document.getElementById('viser-frame').remove()")
 
     open_tab(d, "Real robot and import")
     d.find_element(By.ID, "xarm-connect").click()  # empty IP: an offline dry run

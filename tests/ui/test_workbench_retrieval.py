@@ -381,3 +381,17 @@ def test_the_heat_strip_explains_token_pieces():
     assert '<div class="grid">' in out  # the grid scrolls inside its own box
     stale = heat_strip.render({"reply": "[[25]]", "integers": [cell], "note": ""}, stale="computed for x")
     assert "stale:</b> computed for x" in stale
+
+
+def test_a_reply_taken_for_the_robot_must_be_current(ws, session):
+    """The Real robot tab takes the Retrieval tab's reply only while its inputs still hold."""
+    wb.run_planner(ws, session)
+    wb.retrieve(ws, session)
+    wb.build_prompt_view(ws, session)
+    wb.run_llm(ws, session)
+    assert wb.require_usable(ws, session, session.selection(), "reply", "Taking the reply") == "current"
+    moved = _sel(session, seed=session.selection().seed + 1)
+    with pytest.raises(DRError, match="Taking the reply would use a stale ranking .*the selection is now"):
+        wb.require_usable(ws, session, moved, "reply", "Taking the reply")
+    with pytest.raises(DRError, match="configuration sa-icl; it is now cdl"):
+        wb.require_usable(ws, session, _sel(session, ablation="cdl"), "reply", "Taking the reply")

@@ -471,6 +471,7 @@ def build(ctx: UIContext) -> None:
         export_f = gr.File(label="trace")
 
     inputs = [task, seed, variation, ablation, plan_text, exclude, pin]
+    ctx.retrieval_inputs = inputs  # the robot tab checks the reply it takes against them
     views = [c[name] for name in VIEW]
 
     def on_load(s, t, sd, v, a, p, e, pn):

@@ -56,9 +56,16 @@ def build(ctx: UIContext) -> None:
             scene.show_waypoints(poses, prefix="/robot_preview")
         return s, rows, wb.status_text(s)
 
-    def _from_retrieval(r):
+    def _from_retrieval(r, *inputs):
         if r is None or not r.parse or not r.parse.get("actions"):
             raise gr.Error("run the LLM in the Retrieval tab first")
+        if inputs:  # a reply for another scene, plan or library is refused, saying which
+            from dr_core.workbench import retrieval as wb_retrieval
+            from ui.tabs import retrieval as retrieval_tab
+
+            wb_retrieval.require_usable(
+                ctx.ws, r, retrieval_tab.selection(*inputs), "reply", "Taking the Retrieval tab's reply"
+            )
         import json
 
         return json.dumps(r.parse["actions"])
@@ -71,7 +78,8 @@ def build(ctx: UIContext) -> None:
     timer.tick(lambda s: (wb.status_text(s), wb.event_log(s), wb.log_rows(s)), session, [status, events, log])
     retrieval_state = getattr(ctx, "retrieval_state", None)
     if retrieval_state is not None:
-        from_retrieval.click(ui_handler(_from_retrieval), retrieval_state, actions)
+        inputs = [retrieval_state, *getattr(ctx, "retrieval_inputs", [])]
+        from_retrieval.click(ui_handler(_from_retrieval), inputs, actions)
 
     gr.Markdown(
         "### Import RLBench demos\nReads RLBench episode folders (no CoppeliaSim needed) into a "
