@@ -13,7 +13,7 @@ import hashlib
 import io
 import json
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
@@ -190,11 +190,29 @@ class BaseClient:
 
     name: str = "base"
     model: str = ""
+    _progress: tuple[int, int] | None = None  # (class defaults: a subclass may skip __init__)
+    on_progress: Callable[[int, int], None] | None = None
 
     def __init__(self, *, max_attempts: int = 3):
         if max_attempts < 1:
             raise LLMConfigError(f"max_attempts must be >= 1, got {max_attempts}")
         self.max_attempts = max_attempts
+        self._progress: tuple[int, int] | None = None
+        # Told (tokens decoded so far, the most the reply may take) as a backend decodes; the
+        # worker child forwards it to the dashboard's process.
+        self.on_progress: Callable[[int, int], None] | None = None
+
+    def decode_progress(self, thread: int | None = None) -> tuple[int, int] | None:
+        """(tokens decoded so far, the most the reply may take) while a reply is decoded, else
+        None (between requests, during prefill, and for backends that do not count). One
+        request decodes at a time in a process, so ``thread`` (see WorkerLLM) is not needed."""
+        return self._progress
+
+    def _decoded(self, n: int, limit: int) -> None:
+        """A backend's decoding loop reports its count (``n`` < 0: the reply is finished)."""
+        self._progress = None if n < 0 else (int(n), int(limit))
+        if self.on_progress is not None:
+            self.on_progress(int(n), int(limit))
 
     def complete(
         self,

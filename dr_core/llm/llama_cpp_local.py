@@ -393,10 +393,13 @@ class LlamaCppClient(BaseClient):
             if requested(settings):  # read the raw scores before the mask (llama.cpp's own
                 # logprobs need logits_all=True: a logits buffer of n_ctx x vocab floats)
                 proc = recorder = LogprobRecorder(requested(settings), len(tokens), proc)
-            if self.fast_greedy and isinstance(proc, NumpyGrammarProcessor) and settings.temperature == 0:
-                out = self._greedy(llm, tokens, reused, proc, settings)
-            else:
-                out = self._sampled(llm, tokens, proc, settings)
+            try:
+                if self.fast_greedy and isinstance(proc, NumpyGrammarProcessor) and settings.temperature == 0:
+                    out = self._greedy(llm, tokens, reused, proc, settings)
+                else:
+                    out = self._sampled(llm, tokens, proc, settings)
+            finally:
+                self._decoded(-1, settings.max_new_tokens)
             if self.states is not None and reused < len(tokens) - 1:
                 self.states.put(llm.input_ids[: llm.n_tokens].tolist(), llm.save_state())
             logprobs = None
@@ -421,7 +424,14 @@ class LlamaCppClient(BaseClient):
     def _sampled(self, llm: Any, tokens: list[int], proc: Any, settings: GenerationSettings) -> dict:
         """llama-cpp-python's own loop: sampling, logprobs, and unconstrained replies."""
         llama_cpp = require_llama_cpp()
-        procs = llama_cpp.LogitsProcessorList([proc]) if proc is not None else None
+        limit, prompt_len = settings.max_new_tokens, len(tokens)
+
+        def count(input_ids: Any, scores: Any) -> Any:
+            # Called once before each new token is chosen: the reply so far is past the prompt.
+            self._decoded(len(input_ids) - prompt_len, limit)
+            return scores
+
+        procs = llama_cpp.LogitsProcessorList([count, *([proc] if proc is not None else [])])
         try:
             return llm.create_completion(
                 tokens,
@@ -449,6 +459,9 @@ class LlamaCppClient(BaseClient):
             return llm.detokenize(list(ids)).decode("utf-8", "replace")
 
         def stopped(ids: list[int]) -> bool:
+            self._decoded(len(ids), settings.max_new_tokens)  # called as the reply grows
+            if not settings.stop:
+                return False
             text = text_of(ids)
             return any(s in text for s in settings.stop)
 
@@ -460,7 +473,7 @@ class LlamaCppClient(BaseClient):
                 cached=cached,
                 max_new_tokens=settings.max_new_tokens,
                 tokenize=lambda t: llm.tokenize(t.encode("utf-8"), add_bos=False, special=False),
-                stop_check=stopped if settings.stop else None,
+                stop_check=stopped,
             )
         except (RuntimeError, ValueError) as e:
             llm.reset()

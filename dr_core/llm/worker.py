@@ -35,6 +35,31 @@ if TYPE_CHECKING:
     from dr_core.llm.registry import LLMSpec
 
 
+PROGRESS_EVERY_S = 0.25  # how often the child tells the parent its decoded token count
+
+
+def _innermost(client: Any) -> Any:
+    """The client a chain of wrappers (record/replay, the memo) ends in: the one that decodes."""
+    while "inner" in getattr(client, "__dict__", {}):
+        client = client.inner
+    return client
+
+
+def _forward_progress(conn: Connection, client: Any) -> None:
+    """Send ``client``'s decoding count to the parent as it goes (at most every
+    PROGRESS_EVERY_S; the end of a reply at once)."""
+    last = [0.0]
+
+    def send(n: int, limit: int) -> None:
+        now = time.monotonic()
+        if n >= 0 and now - last[0] < PROGRESS_EVERY_S:
+            return
+        last[0] = now
+        conn.send(("progress", (n, limit)))
+
+    _innermost(client).on_progress = send
+
+
 def _serve(conn: Connection) -> None:
     """The child's loop: build the client once, answer requests until the socket closes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the parent, which ends us
@@ -48,6 +73,7 @@ def _serve(conn: Connection) -> None:
         try:
             if client is None:
                 client = build({**spec, "isolation": "none"})
+                _forward_progress(conn, client)
             if op == "complete":
                 result: Any = client.complete(*args)
             elif op == "count_tokens":
@@ -163,6 +189,7 @@ class WorkerLLM:
         self._worker: _Worker | None = None
         self._cancelled = False
         self._caller: int | None = None  # the thread whose request is in flight
+        self._progress: tuple[int, int] | None = None  # the child's last decoding count
 
     @property
     def using_fallback(self) -> bool:
@@ -192,6 +219,14 @@ class WorkerLLM:
         if self.pid is None:
             return {"pid": None}
         return {"pid": self.pid, **self._call("info", ())}
+
+    def decode_progress(self, thread: int | None = None) -> tuple[int, int] | None:
+        """(tokens decoded so far, the most the reply may take) of the request in flight, as
+        the child last told it; None between requests and before its first count. ``thread``:
+        only a request sent from that thread (one model serves every dashboard session)."""
+        if not self._lock.locked() or (thread is not None and self._caller != thread):
+            return None
+        return self._progress
 
     def cancel(self, thread: int | None = None) -> bool:
         """End the request in flight (its caller gets LLMCancelledError); True if one ran.
@@ -228,19 +263,26 @@ class WorkerLLM:
                 self._worker = _Worker(self.spec.to_dict(), self._build)
             w = self._worker
             t0 = time.monotonic()
+            self._progress = None
             try:
                 w.conn.send((op, args))
-                while not w.conn.poll(0.2):
-                    if not w.alive():
-                        raise EOFError
-                    if time.monotonic() - t0 > self.request_timeout_s:
-                        w.stop()
-                        self._worker = None
-                        raise LLMTimeoutError(
-                            f"{self.name} ({self.model}) gave no reply in {self.request_timeout_s:.0f} s; "
-                            "its worker was ended and a new one starts on the next request"
-                        )
-                status, value = w.conn.recv()
+                while True:
+                    while not w.conn.poll(0.2):
+                        if not w.alive():
+                            raise EOFError
+                        if time.monotonic() - t0 > self.request_timeout_s:
+                            w.stop()
+                            self._worker = None
+                            raise LLMTimeoutError(
+                                f"{self.name} ({self.model}) gave no reply in "
+                                f"{self.request_timeout_s:.0f} s; its worker was ended and a new one "
+                                "starts on the next request"
+                            )
+                    status, value = w.conn.recv()
+                    if status != "progress":
+                        break
+                    n, limit = value
+                    self._progress = None if n < 0 else (n, limit)
             except (EOFError, OSError, BrokenPipeError):
                 self._worker = None
                 if self._cancelled:

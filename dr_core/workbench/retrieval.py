@@ -206,6 +206,16 @@ class Job:
         if self.report is not None:
             self.report(text)
 
+    def detail(self) -> str:
+        """How far the LLM request of this step has decoded ("decoded 37 of at most 389
+        tokens"), or "" (not decoding, or a backend that does not count)."""
+        for client in self.llms:
+            get = getattr(client, "decode_progress", None)
+            got = get(thread=self.thread) if callable(get) else None
+            if got:
+                return f"decoded {got[0]} of at most {got[1]} tokens"
+        return ""
+
     def check(self) -> None:
         if self.cancelled:
             raise Cancelled(f"{self.name} was stopped at: {self.stage}; nothing it computed was kept")

@@ -162,6 +162,17 @@ class RolloutJob:
             return None
         return self.recorder.duration_s / wall
 
+    def decoding(self) -> str:
+        """How far the episode's LLM request has decoded, while it decides ("" otherwise)."""
+        if self.stage != "deciding" or self.thread is None:
+            return ""
+        for client in self._llms:
+            get = getattr(client, "decode_progress", None)
+            got = get(thread=self.thread.ident) if callable(get) else None
+            if got:
+                return f"decoded {got[0]} of at most {got[1]} tokens"
+        return ""
+
     def status(self) -> RolloutStatus:
         """The run now: what the tab's status line and the view's overlay both say."""
         pb = self.playback
@@ -174,6 +185,7 @@ class RolloutJob:
             max_steps=self.max_steps,
             stage=self.stage,
             stage_step=self.stage_step,
+            decoding=self.decoding(),
             predictor=self.predictor_name,
             replay=bool(self.replay_of),
             playing=pb is not None and not pb.done,

@@ -21,6 +21,7 @@ class RolloutStatus:
     max_steps: int
     stage: str  # the episode thread's: "starting", dr_core.rollout.STAGES, "finished"
     stage_step: int  # the step that stage is about
+    decoding: str = ""  # while deciding: the LLM's count, e.g. "decoded 37 of at most 389 tokens"
     predictor: str
     replay: bool
     playing: bool  # the 3D view is still playing the run
@@ -45,7 +46,8 @@ class RolloutStatus:
         if self.replay or self.stage == "finished":
             return ""
         if self.stage == "deciding":
-            return f"sim: deciding step {self.stage_step} ({self.predictor})"
+            text = f"sim: deciding step {self.stage_step} ({self.predictor})"
+            return f"{text}, {self.decoding}" if self.decoding else text
         if self.stage == "stepping":
             return f"sim: executing step {self.stage_step}"
         return "sim: reset" if self.stage == "reset" else "sim: starting"

@@ -109,3 +109,29 @@ def test_state_cache_finds_the_longest_prefix_and_evicts_least_recently_used():
     cache.put([7, 7], _state(100))  # over budget: the least recently used ([1, 2, 9]) goes
     assert len(cache) == 2 and cache.best([1, 2, 9])[1] == 2
     assert cache.best([5]) == (None, 0)
+
+
+@pytest.mark.parametrize("path", ["greedy", "sampled"])
+def test_decoding_reports_its_token_count_as_it_goes(llama_embedded, path):
+    """The count the dashboard's stage line shows ("decoded n of at most N tokens"), from the
+    fast greedy loop and from llama-cpp-python's own (sampled replies, unconstrained ones)."""
+    seen: list[tuple[int, int]] = []
+    llama_embedded.on_progress = lambda n, limit: seen.append((n, limit))
+    try:
+        if path == "greedy":
+            c = llama_embedded.complete(
+                system_user(SYSTEM, "[pick up the blue cube, {blue_cube: [30, 60, 3]}] >"),
+                GREEDY,
+                ActionListConstraint(max_actions=2),
+            )
+        else:
+            c = llama_embedded.complete(
+                system_user(SYSTEM, "Describe a kitchen."),
+                GenerationSettings(max_new_tokens=24, temperature=0.7, seed=3),
+            )
+    finally:
+        llama_embedded.on_progress = None
+    counts = [n for n, _ in seen[:-1]]
+    assert seen[-1] == (-1, seen[-1][1]) and llama_embedded.decode_progress() is None  # finished
+    assert counts and counts == sorted(counts) and {limit for _, limit in seen} == {seen[0][1]}
+    assert 0 < max(counts) <= c.completion_tokens <= seen[0][1]

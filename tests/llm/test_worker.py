@@ -184,3 +184,32 @@ def test_exit_codes_are_described():
     assert describe_exit(-signal.SIGSEGV) == "signal SIGSEGV (a crash in native code)"
     assert describe_exit(-signal.SIGKILL) == "signal SIGKILL"
     assert describe_exit(3) == "exit code 3"
+
+
+def test_the_decoded_token_count_reaches_the_caller_while_the_worker_decodes(worker):
+    """The child sends its count over the pipe as it decodes: the caller's thread reads it."""
+    seen: set[tuple[int, int]] = set()
+    done = threading.Event()
+
+    def watch(caller: int) -> None:
+        while not done.is_set():
+            got = worker.decode_progress(thread=caller)
+            if got is not None:
+                seen.add(got)
+                assert worker.decode_progress(thread=caller + 1) is None  # another thread's request
+            time.sleep(0.01)
+
+    t = threading.Thread(target=watch, args=(threading.get_ident(),))
+    t.start()
+    try:
+        c = worker.complete(
+            system_user(SYSTEM, "Describe a kitchen in detail."),
+            GenerationSettings(max_new_tokens=160, temperature=0.0),
+        )
+    finally:
+        done.set()
+        t.join()
+    assert seen, "no count arrived while the reply was decoded"
+    assert all(0 <= n <= c.completion_tokens and limit == 160 for n, limit in seen)
+    assert max(n for n, _ in seen) > 0
+    assert worker.decode_progress() is None  # between requests

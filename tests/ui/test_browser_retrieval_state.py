@@ -15,6 +15,7 @@ Screenshots: i23-1-*, i23-3-* and i23-8-* (in ``$DR_SCREENSHOT_DIR`` when set).
 
 from __future__ import annotations
 
+import re
 import shutil
 import sqlite3
 import threading
@@ -174,8 +175,13 @@ class ThinkingLLM:
                 self.cancelled = threading.Event()
 
             def _generate(self, messages, settings, constraint):
+                # Decodes a token every 0.2 s, reporting its count as a backend's loop does.
                 self.in_flight.set()
-                self.cancelled.wait(timeout=300)
+                n = 0
+                while not self.cancelled.wait(timeout=0.2) and n < 1500:
+                    n += 1
+                    self._decoded(min(n, settings.max_new_tokens), settings.max_new_tokens)
+                self._decoded(-1, settings.max_new_tokens)
                 raise LLMCancelledError("slow (thinking): request cancelled")
 
             def cancel(self, thread: int | None = None) -> bool:
@@ -233,6 +239,14 @@ def test_run_llm_shows_its_stage_and_stop_cancels_the_request(thinking_app, brow
         60,
         lambda drv: "asking slow (thinking)" in body(drv),
         "while the model worked the page showed no stage (only a spinner)",
+        poll=0.2,
+    )
+    # ...and, once it decodes, how far it got.
+    until(
+        d,
+        60,
+        lambda drv: re.search(r"decoded \d+ of at most \d+ tokens", text_of(drv, "#ret-llm-status")),
+        "while the model decoded the page showed no token count",
         poll=0.2,
     )
     line = text_of(d, "#ret-llm-status")

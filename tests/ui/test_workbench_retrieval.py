@@ -395,3 +395,22 @@ def test_a_reply_taken_for_the_robot_must_be_current(ws, session):
         wb.require_usable(ws, session, moved, "reply", "Taking the reply")
     with pytest.raises(DRError, match="configuration sa-icl; it is now cdl"):
         wb.require_usable(ws, session, _sel(session, ablation="cdl"), "reply", "Taking the reply")
+
+
+def test_a_steps_stage_line_tells_the_decoded_count_of_its_own_request():
+    """Job.detail reads the count of the request this step's thread sent, not another's."""
+    import threading
+
+    class Counting:
+        def __init__(self, thread):
+            self.thread = thread
+
+        def decode_progress(self, thread=None):
+            return (37, 389) if thread == self.thread else None
+
+    job = wb.Job("Run LLM")
+    assert job.detail() == ""
+    job.llms.append(Counting(threading.get_ident()))
+    assert job.detail() == "decoded 37 of at most 389 tokens"
+    job.llms[0].thread = -1  # another session's request
+    assert job.detail() == ""

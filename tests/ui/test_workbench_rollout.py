@@ -430,3 +430,34 @@ def test_a_3d_view_url_that_is_not_http_is_refused_with_a_message(url):
     page = iframe(url)
     assert "<iframe" not in page and "<script>" not in page
     assert "must be an http:// or https:// address" in page
+
+
+def test_the_status_tells_the_decoded_count_while_the_episode_decides():
+    from dr_core.workbench.rollout_status import RolloutStatus
+
+    base = dict(
+        title="Run #1 (t, seed 0)",
+        instruction="put it there",
+        step=0,
+        max_steps=3,
+        stage="deciding",
+        stage_step=1,
+        predictor="icl/sa-icl",
+        replay=False,
+        playing=False,
+        paused=False,
+        speed=None,
+        position_s=0.0,
+        duration_s=None,
+        realtime=None,
+        stopping=False,
+        outcome="",
+        played_wall_s=None,
+        recording="",
+        error="",
+        elapsed_s=3.0,
+    )
+    counted = RolloutStatus(**base, decoding="decoded 37 of at most 389 tokens")
+    line = "sim: deciding step 1 (icl/sa-icl), decoded 37 of at most 389 tokens"
+    assert line in counted.text() and line in counted.overlay()
+    assert "decoded" not in RolloutStatus(**base).text()

@@ -244,7 +244,10 @@ class StepRun:
         t0 = time.monotonic()
         self._thread.start()
         while self._thread.is_alive():
-            yield f"**{_md(self.name)}** (running) · {_md(self._stage)} · {time.monotonic() - t0:.0f} s"
+            job = self._s.job
+            detail = job.detail() if job is not None else ""
+            parts = [self._stage, detail, f"{time.monotonic() - t0:.0f} s"]
+            yield f"**{_md(self.name)}** (running) · " + " · ".join(_md(p) for p in parts if p)
             self._thread.join(POLL_S)
 
     def outcome(self, stage: str) -> dict[str, str]:
