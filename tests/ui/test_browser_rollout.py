@@ -26,6 +26,7 @@ pytest.importorskip("gradio")
 pytest.importorskip("mujoco")
 viser = pytest.importorskip("viser")
 webdriver = pytest.importorskip("selenium.webdriver")
+from selenium.common.exceptions import TimeoutException  # noqa: E402
 from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
@@ -229,12 +230,23 @@ def test_a_recorded_run_replays_with_pause_and_speed(app, browser):
     names = ctx.runner.recordings()
     assert names, "the previous test's run was recorded"
     open_rollout(d, url, view=False)
-    pick(d, "ro-speed", "0.5")
+    pick(d, "ro-speed", "0.25")
     pick(d, "ro-recordings", names[0])
-    d.find_element(By.ID, "ro-replay-recording").click()
-    WebDriverWait(d, 30, poll_frequency=0.2).until(lambda drv: "playing 0.5×" in progress(drv))
-    d.find_element(By.ID, "ro-pause").click()
-    WebDriverWait(d, 30, poll_frequency=0.2).until(lambda drv: "paused" in progress(drv))
+    # The recording is a second or two of sim time: on a busy machine the replay may end before
+    # Pause reaches the server, and then it is replayed again (an ended replay shows no pause).
+    for _ in range(3):
+        d.find_element(By.ID, "ro-replay-recording").click()
+        try:
+            WebDriverWait(d, 30, poll_frequency=0.2).until(lambda drv: "playing 0.25×" in progress(drv))
+        except TimeoutException:
+            continue  # it ended before a poll showed it playing
+        d.find_element(By.ID, "ro-pause").click()
+        WebDriverWait(d, 30, poll_frequency=0.2).until(
+            lambda drv: "paused" in progress(drv) or progress(drv).startswith("REPLAY")
+        )
+        if "paused" in progress(d):
+            break
+    assert "paused" in progress(d), f"the replay ended before Pause took effect, 3 times: {progress(d)}"
     held = progress(d)
     time.sleep(1.5)
     assert progress(d) == held  # paused: the position holds
