@@ -180,6 +180,17 @@ class ClientWrapper:
         return getattr(self.inner, item)
 
 
+def decoding_text(clients: Sequence[Any], thread: int | None) -> str:
+    """The first of ``clients`` decoding a request of ``thread``, as the dashboard says it
+    ("decoded 37 of at most 389 tokens"), or "" when none of them counts."""
+    for client in clients:
+        get = getattr(client, "decode_progress", None)
+        got = get(thread=thread) if callable(get) else None
+        if got:
+            return f"decoded {got[0]} of at most {got[1]} tokens"
+    return ""
+
+
 class BaseClient:
     """Shared validate-and-retry loop. Backends implement :meth:`_generate` (one attempt).
 

@@ -209,12 +209,9 @@ class Job:
     def detail(self) -> str:
         """How far the LLM request of this step has decoded ("decoded 37 of at most 389
         tokens"), or "" (not decoding, or a backend that does not count)."""
-        for client in self.llms:
-            get = getattr(client, "decode_progress", None)
-            got = get(thread=self.thread) if callable(get) else None
-            if got:
-                return f"decoded {got[0]} of at most {got[1]} tokens"
-        return ""
+        from dr_core.llm.base import decoding_text
+
+        return decoding_text(self.llms, self.thread)
 
     def check(self) -> None:
         if self.cancelled:

@@ -166,12 +166,9 @@ class RolloutJob:
         """How far the episode's LLM request has decoded, while it decides ("" otherwise)."""
         if self.stage != "deciding" or self.thread is None:
             return ""
-        for client in self._llms:
-            get = getattr(client, "decode_progress", None)
-            got = get(thread=self.thread.ident) if callable(get) else None
-            if got:
-                return f"decoded {got[0]} of at most {got[1]} tokens"
-        return ""
+        from dr_core.llm.base import decoding_text
+
+        return decoding_text(self._llms, self.thread.ident)
 
     def status(self) -> RolloutStatus:
         """The run now: what the tab's status line and the view's overlay both say."""
