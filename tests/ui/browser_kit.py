@@ -23,6 +23,15 @@ HAVE_CHROMIUM = Path(CHROMIUM).exists() and Path(CHROMEDRIVER).exists()
 NO_CHROMIUM = "Debian chromium and chromium-driver are not installed (scripts/setup.sh test installs them)"
 
 
+_SLOW_FRAMES = """
+(() => {
+  const later = (cb) => setTimeout(() => cb(performance.now()), 250);
+  window.requestAnimationFrame = later;
+  window.cancelAnimationFrame = (id) => clearTimeout(id);
+})();
+"""
+
+
 def chromium(user_data_dir: Path, window: str = "1400,1800") -> webdriver.Chrome:
     """A fresh headless Chromium with its own profile folder (no shared state between tests)."""
     opts = webdriver.ChromeOptions()
@@ -41,6 +50,10 @@ def chromium(user_data_dir: Path, window: str = "1400,1800") -> webdriver.Chrome
         opts.add_argument(a)
     d = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
     d.implicitly_wait(0)
+    # Software WebGL redraws the 3D view every animation frame, and on a small CPU that starves
+    # the page, the server and the sim alike: every frame of every page draws at most 4 times a
+    # second (the view still renders for real, only less often).
+    d.execute_cdp_cmd("Page.addScriptToEvaluateOnNewDocument", {"source": _SLOW_FRAMES})
     return d
 
 

@@ -8,6 +8,7 @@ Each test opens its own demo (the module shares one dashboard and library copy).
 from __future__ import annotations
 
 import json
+import re
 import time
 import urllib.request
 from pathlib import Path
@@ -59,9 +60,13 @@ def open_task(d, wait, task: str) -> str:
     return demo
 
 
+def shown_keyframe(d, wait) -> int:
+    """The keyframe number of the info line, once it shows one (not Gradio's "processing")."""
+    return int(wait.until(lambda drv: re.match(r"keyframe (\d+) ", text_of(drv, "#kf-info"))).group(1))
+
+
 def go_to_keyframe(d, wait, k: int) -> None:
-    while f"keyframe {k} " not in text_of(d, "#kf-info"):
-        now = int(text_of(d, "#kf-info").split()[1])
+    while (now := shown_keyframe(d, wait)) != k:
         click(d, "kf-next" if now < k else "kf-prev")
         wait.until(lambda drv, now=now: f"keyframe {now} " not in text_of(drv, "#kf-info"))
 
