@@ -187,6 +187,9 @@ def _run(args: argparse.Namespace) -> int:
         f"{outcome.done} episode(s) run, {outcome.skipped} already stored, {outcome.remaining} left, "
         f"{outcome.wall_s:.0f} s; report in {args.out}/report.md"
     )
+    if outcome.ray_nodes:
+        ids = ", ".join(n[:12] for n in outcome.ray_nodes)
+        print(f"Ray: {len(outcome.ray_nodes)} node(s) ran episodes: {ids}")
     if report.get("figures", {}).get("png_note"):
         print(report["figures"]["png_note"].splitlines()[0])
     return 0

@@ -57,6 +57,7 @@ class RunOutcome:
     harness_errors: int
     remaining: int  # left for a later --resume (limit reached or interrupted)
     wall_s: float
+    ray_nodes: tuple[str, ...] = ()  # ids of the Ray nodes that ran this call's episodes
 
 
 def work_units(config: EvalConfig, methods: list[Method]) -> list[WorkUnit]:
@@ -328,16 +329,49 @@ _RAY_WORKERS: dict[str, EpisodeWorker] = {}
 
 def _ray_task(
     config: dict[str, Any], run_dir: str, record_mode: str, units: list[WorkUnit]
-) -> list[dict[str, Any]]:
-    """One scene's units on a Ray worker process, reusing that process's EpisodeWorker."""
+) -> tuple[str, list[dict[str, Any]]]:
+    """One scene's units on a Ray worker process, reusing that process's EpisodeWorker;
+    returns the id of the node that ran them, and their rows."""
+    import ray
+
     cfg = EvalConfig.from_dict(config)
     key = cfg.config_hash() + run_dir
     if key not in _RAY_WORKERS:
         _RAY_WORKERS[key] = EpisodeWorker(cfg, run_dir, record_mode)
-    return [_RAY_WORKERS[key].run(u).to_dict() for u in units]
+    rows = [_RAY_WORKERS[key].run(u).to_dict() for u in units]
+    return ray.get_runtime_context().get_node_id(), rows
 
 
-def _on_ray(config: EvalConfig, run_dir: Path, record_mode: str, units: list[WorkUnit], address: str):
+def _check_ray_address(address: str) -> None:
+    """Fail at once on a HOST:PORT nobody listens at (ray.init would retry for minutes)."""
+    host, sep, port = address.rpartition(":")
+    if "://" in address or address == "auto":
+        return  # ray://HOST:PORT (Ray Client) and "auto" are Ray's own to resolve
+    if not sep or not port.isdigit():
+        raise EvalError(
+            f"--ray-address must be 'local', 'auto' or HOST:PORT of a cluster's head (e.g. 10.0.0.5:6379), "
+            f"got {address!r}"
+        )
+    import socket
+
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as e:
+        raise EvalError(
+            f"no Ray cluster answers at {address} ({e.strerror or e}); start its head with "
+            f"'ray start --head --port {port}', or pass 'local' for a Ray instance on this machine"
+        ) from None
+
+
+def _on_ray(
+    config: EvalConfig,
+    run_dir: Path,
+    record_mode: str,
+    units: list[WorkUnit],
+    address: str,
+    nodes: set[str],
+) -> Iterator[EpisodeRow]:
+    """Each scene group as one Ray task; ``nodes`` collects the ids of the nodes that ran one."""
     try:
         import ray
     except ImportError:
@@ -351,7 +385,9 @@ def _on_ray(config: EvalConfig, run_dir: Path, record_mode: str, units: list[Wor
     try:
         while refs:
             done, refs = ray.wait(refs, num_returns=1)
-            for row in ray.get(done[0]):
+            node, rows = ray.get(done[0])
+            nodes.add(node)
+            for row in rows:
                 yield EpisodeRow.from_dict(row)
     finally:
         for r in refs:
@@ -384,6 +420,8 @@ def run_evaluation(
         raise EvalError("an injected LLM client runs in this process only: use workers=1 and no Ray")
     if limit is not None and limit < 0:
         raise EvalError(f"limit must be >= 0, got {limit}")
+    if ray_address and ray_address != "local":
+        _check_ray_address(ray_address)  # before the run dir exists
     run_dir = Path(run_dir)
     t0 = time.perf_counter()
     methods = make_grid(config)
@@ -400,11 +438,12 @@ def run_evaluation(
         done = successes = errors = 0
         bar = _progress(len(units), len(units) - len(todo), enabled=progress)
         worker = None
+        ray_nodes: set[str] = set()
         try:
             if not todo_now:
                 rows: Iterator[EpisodeRow] = iter(())
             elif ray_address:
-                rows = _on_ray(config, run_dir, record_mode, todo_now, ray_address)
+                rows = _on_ray(config, run_dir, record_mode, todo_now, ray_address, ray_nodes)
             elif workers > 1:
                 rows = _in_pool(config, run_dir, record_mode, todo_now, min(workers, len(todo_now)))
             else:
@@ -432,6 +471,7 @@ def run_evaluation(
             harness_errors=errors,
             remaining=len(todo) - done,
             wall_s=time.perf_counter() - t0,
+            ray_nodes=tuple(sorted(ray_nodes)),
         )
     finally:
         store.close()

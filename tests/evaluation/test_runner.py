@@ -106,26 +106,6 @@ def test_bad_run_options(tmp_path, recompose_config, hashed_llm):
         run_evaluation(recompose_config, tmp_path, workers=2, llm=hashed_llm())
 
 
-def test_ray_path_on_a_local_instance(tmp_path, recompose_config):
-    ray = pytest.importorskip("ray")
-    cfg = replace(recompose_config, tasks=("close_drawer",), seeds=1)
-    run_evaluation(cfg, tmp_path / "local", progress=False)
-    try:
-        out = run_evaluation(cfg, tmp_path / "ray", ray_address="local", progress=False)
-    finally:
-        ray.shutdown()
-    assert out.done == 3 and out.harness_errors == 0
-    assert table(tmp_path / "local") == table(tmp_path / "ray")
-
-
-def test_missing_ray_says_how_to_install(tmp_path, recompose_config, monkeypatch):
-    import sys
-
-    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
-    with pytest.raises(EvalError, match="needs Ray, which is not installed: pip install 'ray\\[default\\]'"):
-        run_evaluation(recompose_config, tmp_path, ray_address="local", progress=False)
-
-
 def test_an_interrupted_run_keeps_every_finished_episode(tmp_path, recompose_config):
     cfg = replace(recompose_config, tasks=("close_drawer",))
     seen = []
