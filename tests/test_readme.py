@@ -161,9 +161,25 @@ def _env(scratch: Path) -> dict[str, str]:
     }
 
 
+BENCHMARK = "python3 benchmarks/"
+
+
+def runnable_commands(benchmarks: bool) -> list[str]:
+    """The README commands this machine runs: the benchmarks, or all the others (in order).
+
+    The benchmarks need nothing another command writes, so they run from their own module
+    (tests/test_readme_benchmarks.py), which pytest-xdist gives to another worker.
+    """
+    return [c for c, m in _runnable() if not NEEDS.search("#" + m) and c.startswith(BENCHMARK) == benchmarks]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("cmd", [c for c, m in _runnable() if not NEEDS.search("#" + m)])
+@pytest.mark.parametrize("cmd", runnable_commands(benchmarks=False))
 def test_readme_command_runs(cmd, scratch):
+    run_readme_command(cmd, scratch)
+
+
+def run_readme_command(cmd: str, scratch: Path) -> None:
     key = _key(cmd)
     assert key is not None
     argv = shlex.split(cmd)
