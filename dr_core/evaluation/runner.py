@@ -14,6 +14,7 @@ import itertools
 import json
 import multiprocessing
 import os
+import socket
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -349,13 +350,11 @@ def _check_ray_address(address: str) -> None:
         return  # ray://HOST:PORT (Ray Client) and "auto" are Ray's own to resolve
     if not sep or not port.isdigit():
         raise EvalError(
-            f"--ray-address must be 'local', 'auto' or HOST:PORT of a cluster's head (e.g. 10.0.0.5:6379), "
-            f"got {address!r}"
+            "--ray-address must be 'local', 'auto', HOST:PORT of a cluster's head (e.g. 10.0.0.5:6379) "
+            f"or ray://HOST:PORT, got {address!r}"
         )
-    import socket
-
     try:
-        socket.create_connection((host, int(port)), timeout=5).close()
+        socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()  # [::1]:6379 too
     except OSError as e:
         raise EvalError(
             f"no Ray cluster answers at {address} ({e.strerror or e}); start its head with "

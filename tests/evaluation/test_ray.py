@@ -83,7 +83,7 @@ def test_an_address_nobody_listens_at_fails_at_once(tmp_path, recompose_config):
     port = _free_port()  # bound and released: nothing listens there
     with pytest.raises(EvalError, match=f"no Ray cluster answers at 127.0.0.1:{port}.*ray start --head"):
         run_evaluation(recompose_config, tmp_path / "a", ray_address=f"127.0.0.1:{port}", progress=False)
-    with pytest.raises(EvalError, match="must be 'local', 'auto' or HOST:PORT.*got 'cluster'"):
+    with pytest.raises(EvalError, match="must be 'local', 'auto', HOST:PORT.*got 'cluster'"):
         run_evaluation(recompose_config, tmp_path / "b", ray_address="cluster", progress=False)
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
