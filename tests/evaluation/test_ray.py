@@ -137,6 +137,8 @@ def test_the_cli_runs_on_the_cluster_and_names_its_nodes(tmp_path, cluster, ship
             "recompose",
             "--planner",
             "expert",
+            "--encoder",
+            "none",  # the default encoder would compute the library's features on each node
             "--tasks",
             f"close_drawer,{L2_TASK}",
             "--seeds",
