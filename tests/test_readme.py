@@ -130,12 +130,17 @@ def test_every_readme_command_is_runnable_here_or_marked():
         )
 
 
-@pytest.fixture(scope="module")
-def scratch(tmp_path_factory):
-    d = tmp_path_factory.mktemp("readme")
+def make_scratch(tmp_path_factory, name: str) -> Path:
+    """A folder to run README commands from: the repository's assets and benchmarks linked in."""
+    d = tmp_path_factory.mktemp(name)
     (d / "assets").symlink_to(ROOT / "assets")
     (d / "benchmarks").symlink_to(ROOT / "benchmarks")
     return d
+
+
+@pytest.fixture(scope="module")
+def scratch(tmp_path_factory):
+    return make_scratch(tmp_path_factory, "readme")
 
 
 def _bin(name: str) -> list[str]:

@@ -4,15 +4,12 @@ from __future__ import annotations
 
 import pytest
 
-from tests.test_readme import ROOT, run_readme_command, runnable_commands
+from tests.test_readme import make_scratch, run_readme_command, runnable_commands
 
 
 @pytest.fixture(scope="module")
 def scratch(tmp_path_factory):
-    d = tmp_path_factory.mktemp("readme-benchmarks")
-    (d / "assets").symlink_to(ROOT / "assets")
-    (d / "benchmarks").symlink_to(ROOT / "benchmarks")
-    return d
+    return make_scratch(tmp_path_factory, "readme-benchmarks")
 
 
 def test_the_readme_has_benchmark_commands():
