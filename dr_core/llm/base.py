@@ -120,6 +120,7 @@ class Completion:
     latency_s: float = 0.0
     finish_reason: str | None = None
     cached_prefix_tokens: int = 0  # prompt tokens served from a reused KV cache
+    prefill_s: float | None = None  # of latency_s, evaluating the prompt (None: not measured)
     attempts: int = 1
     errors: tuple[str, ...] = ()  # constraint errors of the earlier, rejected attempts
     guided: str | None = None  # how the grammar was enforced: "logits", "structured_outputs", ...

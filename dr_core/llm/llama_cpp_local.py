@@ -417,6 +417,7 @@ class LlamaCppClient(BaseClient):
             latency_s=time.perf_counter() - t0,
             finish_reason=choice.get("finish_reason"),
             cached_prefix_tokens=reused,
+            prefill_s=out.get("prefill_s"),
             guided="logits" if constraint is not None else None,
             logprobs=logprobs,
         )
@@ -426,14 +427,19 @@ class LlamaCppClient(BaseClient):
         llama_cpp = require_llama_cpp()
         limit, prompt_len = settings.max_new_tokens, len(tokens)
 
+        t0 = time.perf_counter()
+        prefilled: list[float] = []
+
         def count(input_ids: Any, scores: Any) -> Any:
             # Called once before each new token is chosen: the reply so far is past the prompt.
+            if not prefilled:  # the first call comes once the prompt is evaluated
+                prefilled.append(time.perf_counter() - t0)
             self._decoded(len(input_ids) - prompt_len, limit)
             return scores
 
         procs = llama_cpp.LogitsProcessorList([count, *([proc] if proc is not None else [])])
         try:
-            return llm.create_completion(
+            out = llm.create_completion(
                 tokens,
                 max_tokens=settings.max_new_tokens,
                 temperature=settings.temperature,  # 0 = greedy
@@ -448,6 +454,8 @@ class LlamaCppClient(BaseClient):
         except (RuntimeError, ValueError) as e:
             llm.reset()  # a half-evaluated context must not be reused
             raise LLMError(f"{self.model}: generation failed ({type(e).__name__}: {e})") from e
+        out["prefill_s"] = prefilled[0] if prefilled else None
+        return out
 
     def _greedy(
         self, llm: Any, tokens: list[int], cached: int, proc: Any, settings: GenerationSettings
@@ -486,6 +494,7 @@ class LlamaCppClient(BaseClient):
         return {
             "choices": [{"text": text, "finish_reason": r.finish_reason}],
             "usage": {"prompt_tokens": len(tokens), "completion_tokens": len(r.tokens)},
+            "prefill_s": r.prefill_s,
         }
 
     def _restore_prefix(self, llm: Any, tokens: list[int]) -> int:

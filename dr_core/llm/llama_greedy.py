@@ -20,6 +20,7 @@ through llama-cpp-python's own loop.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -53,6 +54,7 @@ class GreedyResult:
     forced: int  # tokens the grammar forced
     drafted: int  # prompt-lookup tokens proposed
     accepted: int  # of those, the ones the model agreed with
+    prefill_s: float = 0.0  # evaluating the prompt past its cached prefix
 
 
 class PromptLookup:
@@ -151,7 +153,9 @@ def greedy_decode(
     room = max(1, llm.n_batch - 1)  # a pass holds at most n_batch tokens
     ids = list(prompt)  # the prompt, then the reply as it grows
     start = len(ids)
+    t0 = time.perf_counter()
     logits = _prefill(llm, ids, cached)
+    prefill_s = time.perf_counter() - t0
     passes = forced = drafted = accepted = 0
 
     def reply() -> list[int]:
@@ -165,7 +169,7 @@ def greedy_decode(
 
     def result(finish: str) -> GreedyResult:
         llm._ctx.kv_cache_seq_rm(-1, llm.n_tokens, -1)  # no rejected draft left in a saved state
-        return GreedyResult(tuple(reply()), finish, passes, forced, drafted, accepted)
+        return GreedyResult(tuple(reply()), finish, passes, forced, drafted, accepted, prefill_s)
 
     while True:
         tid = choose(logits)

@@ -156,6 +156,7 @@ class Plan:
     clauses: tuple[str, ...] = ()  # the instruction's clauses, each planned on its own
     replies: tuple[str, ...] = ()  # the model's reply per clause
     grounding: tuple[str, ...] = ()  # objects re-bound to the instruction's (see grounding.py)
+    calls: tuple[dict[str, Any], ...] = ()  # per LLM request: its tokens and seconds (llm_call)
 
     @property
     def text(self) -> str:
@@ -183,6 +184,7 @@ class Plan:
             "clauses": list(self.clauses),
             "replies": list(self.replies),
             "grounding": list(self.grounding),
+            "calls": [dict(c) for c in self.calls],
         }
 
     def summary(self) -> dict[str, Any]:
@@ -195,7 +197,21 @@ class Plan:
             "errors": list(self.errors),
             "warnings": list(self.warnings),
             "grounding": list(self.grounding),
+            "calls": [dict(c) for c in self.calls],
         }
+
+
+def llm_call(c: Completion) -> dict[str, Any]:
+    """One request's cost: prompt tokens (of them, served from a cached prefix), reply tokens,
+    and seconds in all and of prefill (None where the backend does not measure it)."""
+    return {
+        "prompt_tokens": c.prompt_tokens,
+        "cached_prefix_tokens": c.cached_prefix_tokens,
+        "completion_tokens": c.completion_tokens,
+        "latency_s": round(c.latency_s, 4),
+        "prefill_s": None if c.prefill_s is None else round(c.prefill_s, 4),
+        "replayed": c.replayed,
+    }
 
 
 # Only used without a library to draw examples from. It follows the shipped library's
@@ -377,6 +393,7 @@ class PlanningAgent:
             examples=tuple(e for p in parts for e in p.examples),
             clauses=tuple(clauses),
             replies=tuple(p.completion.text for p in parts),
+            calls=tuple(c for p in parts for c in p.calls),
         )
         return self.last_plan
 
@@ -386,11 +403,13 @@ class PlanningAgent:
         messages = self.build_messages(instruction, scene)
         msgs = list(messages)
         attempts: list[tuple[str, str]] = []
+        calls: list[dict[str, Any]] = []
         for _ in range(self.max_attempts):
             try:
                 c = self.llm.complete(msgs, self.settings, constraint if self.constrained else None)
             except ConstraintFailedError as e:
                 raise PlanningError(f"no valid plan for {instruction!r}: {e}", attempts=e.attempts) from None
+            calls.append(llm_call(c))
             attempts.extend((c.text, err) for err in c.errors)  # rounds the client retried itself
             try:
                 labels = c.value if c.value is not None else constraint.validate(c.text)
@@ -425,6 +444,7 @@ class PlanningAgent:
                 clauses=(instruction,),
                 replies=(c.text,),
                 grounding=grounding,
+                calls=tuple(calls),
             )
         detail = "; ".join(f"attempt {i + 1}: {err}" for i, (_, err) in enumerate(attempts))
         raise PlanningError(

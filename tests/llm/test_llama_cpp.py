@@ -65,6 +65,18 @@ def test_shared_prefixes_come_from_the_live_cache_and_from_saved_states(llama_em
     assert again.value  # a valid reply (near-tied logits may differ: the sums run in another order)
 
 
+def test_replies_say_how_much_of_their_time_was_prefill(llama_embedded):
+    """Both decoding loops time the prompt's evaluation apart from the reply's: the fast greedy
+    one and llama-cpp-python's own (sampling)."""
+    msgs = system_user(SYSTEM, "[pick up the red cube, {red_cube: [40, 50, 3]}] >")
+    con = ActionListConstraint(max_actions=2)
+    sampled = GenerationSettings(max_new_tokens=64, temperature=0.7, seed=3)
+    for settings in (GREEDY, sampled):
+        c = llama_embedded.complete(msgs, settings, con)
+        assert c.prefill_s is not None and 0 < c.prefill_s < c.latency_s, (settings, c)
+        assert c.to_dict()["prefill_s"] == c.prefill_s
+
+
 def test_a_prompt_longer_than_the_context_names_the_limit(llama_embedded):
     small = LlamaCppClient(llama_embedded.model_file(), n_ctx=256, threads=1)
     with pytest.raises(LLMError, match=r"more than the context of 256; use fewer demos"):

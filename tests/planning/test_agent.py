@@ -98,6 +98,21 @@ def test_a_client_that_ignores_constraints_is_still_validated():
     assert [str(x) for x in plan] == ["Reach[red_block]"] and llm.calls == 2
 
 
+def test_a_plan_keeps_the_cost_of_each_request_it_made():
+    llm = NoCheck(["I would reach the block.", "Reach[red_block]"])
+    plan = PlanningAgent(llm, max_attempts=3).plan("reach the block", SCENE)
+    assert [c["replayed"] for c in plan.calls] == [False, False]  # the rejected reply counts too
+    assert set(plan.calls[0]) == {
+        "prompt_tokens",
+        "cached_prefix_tokens",
+        "completion_tokens",
+        "latency_s",
+        "prefill_s",
+        "replayed",
+    }
+    assert plan.summary()["calls"] == plan.to_dict()["calls"] == [dict(c) for c in plan.calls]
+
+
 def test_physical_sense_warnings():
     plan = PlanningAgent(Scripted(["Release[red_block], Grasp[plate]"])).plan("x", SCENE)
     assert any("releases with nothing grasped" in w for w in plan.warnings)
