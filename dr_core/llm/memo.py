@@ -56,7 +56,7 @@ class MemoClient(ClientWrapper):
             hit = self._memo[key]
             if isinstance(hit, ConstraintFailedError):
                 raise hit
-            return replace(hit, replayed=True, latency_s=0.0)
+            return replace(hit, replayed=True, latency_s=0.0, prefill_s=0.0)
         try:
             c = self.inner.complete(messages, settings, constraint)
         except ConstraintFailedError as e:

@@ -26,7 +26,11 @@ class Counting:
         if self.fail:
             raise ConstraintFailedError("no valid reply", attempts=[("x", "bad")], completions=[])
         return Completion(
-            text=f"[[1, 2, 3, 4, 5, 6, {self.calls % 2}]]", model="m", backend="fake", latency_s=1.0
+            text=f"[[1, 2, 3, 4, 5, 6, {self.calls % 2}]]",
+            model="m",
+            backend="fake",
+            latency_s=1.0,
+            prefill_s=0.6,
         )
 
 
@@ -40,6 +44,7 @@ def test_a_greedy_request_under_another_seed_is_answered_once():
     b = memo.complete(MSGS, GenerationSettings(temperature=0.0, seed=2))
     assert inner.calls == 1 and memo.hits == 1
     assert b.text == a.text and b.replayed and b.latency_s == 0.0 and not a.replayed
+    assert (a.prefill_s, b.prefill_s) == (0.6, 0.0)  # a memo hit costs no prefill either
     memo.complete(system_user("sys", "other"), GenerationSettings(temperature=0.0))
     memo.complete(MSGS, GenerationSettings(temperature=0.0), ActionListConstraint())  # another grammar
     assert inner.calls == 3
