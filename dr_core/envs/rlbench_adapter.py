@@ -415,8 +415,9 @@ class RLBenchEnv:
         self._last_obs = self._convert(obs)
         return list(descriptions), self._last_obs
 
-    def step(self, action: ActionLike) -> tuple[Observation, float, bool]:
-        """Move to an absolute target; a planning failure ends the episode (reward 0)."""
+    def step(self, action: ActionLike, *, render: bool | None = None) -> tuple[Observation, float, bool]:
+        """Move to an absolute target; a planning failure ends the episode (reward 0). RLBench
+        renders its cameras on every step, so ``render`` changes nothing here."""
         self._check_open()
         if self._last_obs is None:
             raise EnvError("call reset() before step()")

@@ -118,7 +118,13 @@ class EpisodeWorker:
             if self.config.env == "rlbench":
                 self._envs[key] = self.workspace.make_env(task, "rlbench")
             else:
-                self._envs[key] = self.workspace.make_env(task, render=render)
+                from dr_core.predictors.base import QUERY_CAMERA
+
+                # A decision reads one image, the encoder's: the other cameras, depth and
+                # segmentation would be rendered for nothing.
+                self._envs[key] = self.workspace.make_env(
+                    task, render=render, cameras=(QUERY_CAMERA,), images=("rgb",)
+                )
         return self._envs[key]
 
     def _memo(self, llm: Any, build: Any) -> Any:

@@ -161,6 +161,11 @@ class Planner(Protocol):
     def plan(self, instruction: str, observation: Observation) -> Sequence[SkillLabel]: ...
 
 
+# The camera whose RGB image the visual encoder reads for a query (the demos' features are of
+# the same camera's first frame).
+QUERY_CAMERA = "front"
+
+
 @dataclass(kw_only=True)
 class SkillLibrary:
     """The seen-task library as predictors use it: demos, their global features, the codec.
@@ -173,7 +178,7 @@ class SkillLibrary:
     codec: ActionCodec
     features: np.ndarray | None = None
     encoder: Any = None  # a dr_core.perception VisualEncoder, to encode query images
-    camera: str = "front"
+    camera: str = QUERY_CAMERA
     # Token index + IDF weights per retrieval config: built once, shared by every predictor.
     _retrievers: dict[Any, Any] = field(default_factory=dict, repr=False)
 

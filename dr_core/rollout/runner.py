@@ -202,12 +202,17 @@ def run_episode(
             since_query = 0
         action, skill = queue.pop(0)
         since_query += 1
+        # The observation after this step is read by the next decision, or by a live view:
+        # otherwise its camera images (most of a step's cost on a software renderer) are skipped.
+        images = (
+            on_step is not None or not queue or (requery_every is not None and since_query >= requery_every)
+        )
         position, quat, grip = codec.decode(action)
         if on_stage is not None:
             on_stage("stepping", len(steps) + 1)
         ts = time.perf_counter()
         try:
-            obs, reward, terminate = env.step((position, quat, grip))
+            obs, reward, terminate = env.step((position, quat, grip), render=None if images else False)
         except EpisodeStopped:
             return finish(
                 False,

@@ -44,6 +44,30 @@ def test_render_can_be_turned_off():
     assert env.observe(render=True).cameras["front"].rgb is not None
 
 
+def test_an_env_renders_only_the_images_it_is_asked_for():
+    """What an evaluation renders (the encoder's front RGB) is the full render's front RGB."""
+    from dr_core.envs import make_env
+    from dr_core.envs.exceptions import EnvError
+
+    full = make_env("close_drawer", image_size=(64, 64))
+    lean = make_env("close_drawer", cameras=("front",), images=("rgb",), image_size=(64, 64))
+    _, a = full.reset(seed=3)
+    _, b = lean.reset(seed=3)
+    assert set(b.cameras) == {"front"} and b.cameras["front"].depth is None
+    assert b.cameras["front"].segmentation is None
+    np.testing.assert_array_equal(a.rgb("front"), b.rgb("front"))
+    p = b.gripper_pose
+    action = lean.codec.encode((p.position[0], p.position[1], 0.3), p.quat_wxyz, b.gripper_open)
+    step = lean.codec.decode(action)
+    assert lean.step(step, render=False)[0].cameras == {}
+    full.step(step, render=False)  # both envs one step on
+    np.testing.assert_array_equal(full.step(step)[0].rgb("front"), lean.step(step)[0].rgb("front"))
+    with pytest.raises(EnvError, match="images must name some of rgb, depth, segmentation"):
+        make_env("close_drawer", images=("normals",))
+    full.close()
+    lean.close()
+
+
 def test_rlbench_cameras_and_framing_show_every_object():
     """front and overhead frame the whole workspace: every object of every task, at reset, is
     in at least one of them; all five cameras render, and display renders come at 256 px."""

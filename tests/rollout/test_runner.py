@@ -58,6 +58,30 @@ def test_requery_when_the_queue_empties_and_step_limit(env):
     assert res.instruction and res.to_dict()["steps"][0]["action"] == list(a)
 
 
+class RenderLog:
+    """The env, with the ``render`` argument of each step written down."""
+
+    def __init__(self, env):
+        self.env, self.renders = env, []
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def step(self, action, *, render=None):
+        self.renders.append(render)
+        return self.env.step(action, render=render)
+
+
+def test_only_observations_that_a_decision_or_a_live_view_reads_are_rendered(env):
+    a = hover(env)
+    log = RenderLog(env)
+    run_episode(log, Scripted(env.codec, [[a, a, a], [a]]), seed=0, max_steps=4)
+    assert log.renders == [False, False, None, None]  # the 3rd and 4th steps' images are read
+    log.renders.clear()
+    run_episode(log, Scripted(env.codec, [[a, a, a]]), seed=0, max_steps=3, on_step=lambda r, o: None)
+    assert log.renders == [None, None, None]
+
+
 def test_requery_every_k(env):
     a = hover(env)
     pred = Scripted(env.codec, [[a, a, a]] * 5)

@@ -33,6 +33,9 @@ def _home_q() -> tuple[float, ...]:
     return tuple(ArmController(sim).solve_home(HOME_POSITION, DOWN_WXYZ))
 
 
+IMAGE_KINDS = ("rgb", "depth", "segmentation")
+
+
 class MujocoEnv:
     """One task of the suite in its own MuJoCo scene.
 
@@ -42,6 +45,8 @@ class MujocoEnv:
             ``wrist`` (RLBench's five) to render into observations.
         image_size: (width, height) of rendered images.
         render: render images into observations (False: poses only, much faster).
+        images: what each camera renders, any of ``rgb``, ``depth``, ``segmentation`` (an
+            evaluation whose encoder reads the front RGB alone renders only that).
         control: controller timing and tolerances.
         ik: ``"mink"`` (default) or ``"dls"``.
     """
@@ -55,6 +60,7 @@ class MujocoEnv:
         cameras: Sequence[str] = ("front", "wrist"),
         image_size: tuple[int, int] = (128, 128),
         render: bool = True,
+        images: Sequence[str] = IMAGE_KINDS,
         control: ControlConfig | None = None,
         ik: str = "mink",
     ):
@@ -65,7 +71,11 @@ class MujocoEnv:
             raise EnvError(f"unknown camera(s) {bad}; valid cameras: {', '.join(CAMERAS)}")
         if len(image_size) != 2 or min(image_size) < 8 or max(image_size) > 640:
             raise EnvError(f"image_size is (width, height) with each in 8..640, got {image_size}")
+        bad = [k for k in images if k not in IMAGE_KINDS]
+        if bad or not images:
+            raise EnvError(f"images must name some of {', '.join(IMAGE_KINDS)}, got {list(images)}")
         self.cameras = tuple(cameras)
+        self.images = tuple(images)
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.render_enabled = bool(render)
         self.specs = self._task.object_specs()
@@ -150,7 +160,8 @@ class MujocoEnv:
         """The current observation; images only if ``render`` (default: the env's setting)."""
         pos, quat = self.sim.ee_pose()
         d = self.sim.data
-        cams = self.renderer.render(d) if (self.render_enabled if render is None else render) else {}
+        kinds = {k: k in self.images for k in IMAGE_KINDS}
+        cams = self.renderer.render(d, **kinds) if (self.render_enabled if render is None else render) else {}
         return Observation(
             gripper_pose=Pose(position=pos, quat_wxyz=quat),
             gripper_open=self.controller.gripper_open,
@@ -207,19 +218,20 @@ class MujocoEnv:
         if not self._reset_done:
             raise EnvError("call reset() before step(), success() or expert_waypoints()")
 
-    def step(self, action: ActionLike) -> tuple[Observation, float, bool]:
+    def step(self, action: ActionLike, *, render: bool | None = None) -> tuple[Observation, float, bool]:
         """Move the end effector to the target pose, then set the gripper (MoveArmThenGripper).
 
         Returns (obs, reward, terminate): reward 1.0 on success; terminate on success or when
         the step failed (``last_step_info.failure`` says why). Positions outside the suite's
         workspace are clipped into it and the clip is reported in ``last_step_info``.
+        ``render`` as in :meth:`observe` (False: no images; None: the env's setting).
         """
         self._require_reset()
         try:
             pos, quat, grip = as_target(action)
         except ActionError as e:
             self.last_step_info = StepInfo(ok=False, failure=FailureReason.INVALID_ACTION, message=str(e))
-            return self.observe(), 0.0, True
+            return self.observe(render), 0.0, True
         target, clipped = self.codec.clip_position(pos)
         target_arr = np.asarray(target)
         self.steps_taken += 1
@@ -248,7 +260,7 @@ class MujocoEnv:
             sim_time_s=float(self.sim.data.time - t0),
         )
         ok = self.success()
-        return self.observe(), float(ok), bool(ok or not info.ok)
+        return self.observe(render), float(ok), bool(ok or not info.ok)
 
     def success(self) -> bool:
         """The task's success predicate on the current state."""
