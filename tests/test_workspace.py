@@ -32,13 +32,49 @@ def test_views_share_demos_and_models(ws):
     assert view.features() is None  # no encoder: retrieval by plan similarity alone
 
 
-@pytest.mark.slow  # EfficientNet-Lite0 over every demo image on the CPU
-def test_features_are_computed_once_and_cached_on_disk(ws):
+@pytest.fixture
+def small_library(tmp_path):
+    """A copy of the shipped library cut to 8 demos (EfficientNet-Lite0 encodes each image on
+    the CPU)."""
+    if not (SHIPPED / "library.db").exists():
+        pytest.skip("no shipped library")
+    from dr_core.data.paths import copy_library
+    from dr_core.data.store import LibraryStore
+
+    path = copy_library(SHIPPED, tmp_path / "small")
+    with LibraryStore.open(path) as store:
+        for demo_id in store.demo_ids()[8:]:
+            store.delete_demo(demo_id)
+    return path
+
+
+def test_features_are_computed_once_and_cached_on_disk(small_library):
     pytest.importorskip("torch")
+    ws = Workspace(small_library, backends=BackendConfig(planner="expert"))
     f = ws.features()
-    assert f.shape == (len(ws.demos()), 1280)
+    assert f.shape == (len(ws.demos()), 1280) == (8, 1280)
     assert ws.features() is f
     assert list((ws.root / "features").glob("*.npz"))
+    ws.close()
+
+
+def test_a_parallel_evaluation_encodes_the_library_before_its_workers_start(small_library, monkeypatch):
+    """Its workers then load the cached features: none of them encodes the library again."""
+    pytest.importorskip("torch")
+    from dr_core.evaluation import EvalConfig
+    from dr_core.evaluation.grids import make_grid
+    from dr_core.evaluation.runner import encode_library_once
+
+    cfg = EvalConfig(library=str(small_library), tasks=("close_drawer",), predictor="recompose")
+    encode_library_once(cfg, make_grid(cfg))
+    ws = Workspace(small_library, backends=BackendConfig(planner="expert"))  # as a worker opens it
+
+    def encode(self, images):
+        raise AssertionError(f"a worker encoded {len(images)} library image(s) again")
+
+    monkeypatch.setattr(type(ws.encoder()), "encode", encode)
+    assert ws.features().shape == (8, 1280)
+    ws.close()
 
 
 def test_expert_plan_and_predictors(ws):

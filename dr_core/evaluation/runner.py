@@ -445,6 +445,8 @@ def run_evaluation(
         worker = None
         ray_nodes: set[str] = set()
         try:
+            if todo_now and (ray_address or workers > 1):
+                encode_library_once(config, methods)
             if not todo_now:
                 rows: Iterator[EpisodeRow] = iter(())
             elif ray_address:
@@ -480,6 +482,20 @@ def run_evaluation(
         )
     finally:
         store.close()
+
+
+def encode_library_once(config: EvalConfig, methods: list[Method]) -> None:
+    """Compute the library's features for each encoder of the grid into its feature cache, so
+    that the workers (or Ray nodes, sharing the library's folder) load them instead of each
+    encoding the whole library at once."""
+    from dr_core.workspace import BackendConfig, Workspace
+
+    for encoder in sorted({m.encoder for m in methods} - {"none"}):
+        ws = Workspace(config.library, config.dr_config, BackendConfig(encoder=encoder, planner="expert"))
+        try:
+            ws.features()
+        finally:
+            ws.close()
 
 
 def _progress(total: int, initial: int, *, enabled: bool) -> Any:
