@@ -100,16 +100,14 @@ def _load_tuned(folder: str, gguf_file: str | None, device: str, adapter: LoraAd
     """A private copy of the base model with the adapter merged (the shared untuned copy in
     transformers_local's cache must stay untouched), loaded once per process and adapter."""
     from dr_core.llm.adapters import merge_into_torch
-    from dr_core.llm.transformers_local import require_transformers, resolve_device
+    from dr_core.llm.transformers_local import from_pretrained, require_transformers, resolve_device
 
-    torch, transformers = require_transformers()
+    torch, _ = require_transformers()
     dev = resolve_device(device)
     key = (dev, adapter.digest)
     with _TUNED_LOCK:
         if key not in _TUNED:
-            kw: dict[str, Any] = {"gguf_file": gguf_file, "local_files_only": True}
-            tok = transformers.AutoTokenizer.from_pretrained(folder, **kw)
-            lm = transformers.AutoModelForCausalLM.from_pretrained(folder, dtype=torch.float32, **kw)
+            lm, tok = from_pretrained(folder, gguf_file, torch.float32)
             merge_into_torch(lm, adapter)
             lm.to(dev).eval()
             _TUNED[key] = (lm, tok)

@@ -12,6 +12,8 @@ model. ``Completion.cached_prefix_tokens`` says how many prompt tokens were serv
 
 from __future__ import annotations
 
+import json
+import logging
 import threading
 import time
 from collections.abc import Sequence
@@ -23,6 +25,7 @@ from dr_core.llm.constraints import OutputConstraint, grammar_processor
 from dr_core.llm.exceptions import BackendUnavailableError, LLMConfigError, LLMError
 from dr_core.llm.logprobs import LogprobRecorder, requested
 
+log = logging.getLogger(__name__)
 _MODELS: dict[tuple[str, str | None, str, str], tuple[Any, Any]] = {}
 _LOAD_LOCK = threading.Lock()
 
@@ -70,6 +73,72 @@ def not_found_message(model: str, what: str = "model") -> str:
     )
 
 
+def converted_gguf_dir(gguf: Path) -> Path:
+    """Where the transformers form of ``gguf`` is kept: the user cache, keyed by the file's
+    name, size and modification time."""
+    from dr_core.llm.adapters import cache_dir
+
+    st = gguf.stat()
+    return cache_dir() / "transformers" / f"{gguf.stem}-{st.st_size}-{st.st_mtime_ns}"
+
+
+def from_pretrained(model: str, gguf_file: str | None, dtype: Any) -> tuple[Any, Any]:
+    """A fresh (model, tokenizer) from a folder, or from a GGUF file in it.
+
+    transformers reads a GGUF by parsing its metadata (the whole vocabulary) and dequantizing
+    every tensor, ~25 s for the 135M embedded model on 2 cores, on each load. So the first
+    load also writes the result as safetensors (float32: the dequantized weights exactly) to
+    the user cache, and later loads read that folder in about a second.
+    """
+    _, transformers = require_transformers()
+    kw: dict[str, Any] = {"local_files_only": True}
+    if gguf_file is None:
+        tok = transformers.AutoTokenizer.from_pretrained(model, **kw)
+        return transformers.AutoModelForCausalLM.from_pretrained(model, dtype=dtype, **kw), tok
+    converted = converted_gguf_dir(Path(model) / gguf_file)
+    if (converted / "config.json").is_file():
+        tok = transformers.AutoTokenizer.from_pretrained(str(converted), **kw)
+        return transformers.AutoModelForCausalLM.from_pretrained(str(converted), dtype=dtype, **kw), tok
+    torch, _ = require_transformers()
+    tok = transformers.AutoTokenizer.from_pretrained(model, gguf_file=gguf_file, **kw)
+    lm = transformers.AutoModelForCausalLM.from_pretrained(
+        model, gguf_file=gguf_file, dtype=torch.float32, **kw
+    )
+    _save_converted(lm, tok, converted)
+    return lm.to(dtype), tok
+
+
+def _save_converted(lm: Any, tok: Any, dst: Path) -> None:
+    """Write the converted model whole or not at all; a cache that cannot be written only
+    costs the next load its conversion."""
+    import shutil
+    import tempfile
+
+    try:
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{dst.name}.", dir=dst.parent))
+    except OSError as e:
+        log.warning("cannot keep the converted GGUF in %s (%s); the next load converts it again", dst, e)
+        return
+    try:
+        # save_pretrained refuses a model loaded from GGUF (it counts as quantized), so the
+        # parts are written one by one: weights (tied ones once), config, generation, tokenizer.
+        from safetensors.torch import save_model
+
+        save_model(lm, str(tmp / "model.safetensors"), metadata={"format": "pt"})
+        config = lm.config.to_dict()
+        config.pop("quantization_config", None)
+        (tmp / "config.json").write_text(json.dumps(config, indent=2))
+        lm.generation_config.save_pretrained(tmp)
+        tok.save_pretrained(tmp)
+        tmp.rename(dst)  # fails if another process got there first: its copy serves
+    except OSError as e:
+        if not (dst / "config.json").is_file():
+            log.warning("cannot keep the converted GGUF in %s (%s); the next load converts it again", dst, e)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def load_causal_lm(model: str, *, gguf_file: str | None = None, device: str = "auto", dtype: str = "auto"):
     """(model, tokenizer) for ``model`` (a folder or a cached hub id), loaded once per process."""
     _, transformers = require_transformers()
@@ -80,12 +149,8 @@ def load_causal_lm(model: str, *, gguf_file: str | None = None, device: str = "a
             return _MODELS[key]
         if gguf_file is not None and not (Path(model) / gguf_file).is_file():
             raise BackendUnavailableError(f"GGUF file not found: {Path(model) / gguf_file}")
-        kw: dict[str, Any] = {"local_files_only": True}
-        if gguf_file is not None:
-            kw["gguf_file"] = gguf_file
         try:
-            tok = transformers.AutoTokenizer.from_pretrained(model, **kw)
-            lm = transformers.AutoModelForCausalLM.from_pretrained(model, dtype=_dtype(dtype, dev), **kw)
+            lm, tok = from_pretrained(model, gguf_file, _dtype(dtype, dev))
         except OSError as e:
             raise BackendUnavailableError(f"{not_found_message(model)} ({e})") from None
         except ImportError as e:

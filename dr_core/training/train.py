@@ -55,16 +55,14 @@ class TrainResult:
 
 def _load_base() -> tuple[Any, Any]:
     """A private copy of the embedded model (the serving cache's copy must stay untouched)."""
-    import transformers
+    import torch
 
     from dr_core.llm.embedded import smollm2_gguf_path
+    from dr_core.llm.transformers_local import from_pretrained
 
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     path = smollm2_gguf_path()
-    kw = {"gguf_file": path.name, "local_files_only": True}
-    tok = transformers.AutoTokenizer.from_pretrained(str(path.parent), **kw)
-    model = transformers.AutoModelForCausalLM.from_pretrained(str(path.parent), dtype="float32", **kw)
-    return model, tok
+    return from_pretrained(str(path.parent), path.name, torch.float32)
 
 
 def encode(tok: Any, ep: TrainingEpisode) -> tuple[list[int], int]:

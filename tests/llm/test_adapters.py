@@ -195,6 +195,30 @@ def test_merged_gguf_and_torch_merge_are_base_plus_scale_b_a(base_gguf, merged_g
                 )
 
 
+def test_transformers_converts_a_gguf_once_and_then_loads_the_conversion(base_gguf, monkeypatch):
+    """The first transformers load of a GGUF file keeps its float32 form in the user cache (this
+    module's); a later load reads that, never the GGUF, and gets the same weights and tokens."""
+    import torch
+    import transformers.modeling_gguf_pytorch_utils as gguf_utils
+
+    from dr_core.llm.transformers_local import converted_gguf_dir, from_pretrained, load_causal_lm
+
+    base, tok = load_causal_lm(str(base_gguf.parent), gguf_file=base_gguf.name, device="cpu", dtype="float32")
+    assert (converted_gguf_dir(base_gguf) / "model.safetensors").is_file()
+
+    def read_gguf(*a, **kw):
+        raise AssertionError("the GGUF file was read again")
+
+    monkeypatch.setattr(gguf_utils, "load_gguf_checkpoint", read_gguf)
+    again, tok2 = from_pretrained(str(base_gguf.parent), base_gguf.name, torch.float32)
+    assert again is not base
+    want, got = base.state_dict(), again.state_dict()
+    assert want.keys() == got.keys() and all(torch.equal(want[k], got[k]) for k in want)
+    assert again.lm_head.weight.data_ptr() == again.model.embed_tokens.weight.data_ptr()  # still tied
+    text = "Put the red block on the plate.\nPlan:"
+    assert tok(text)["input_ids"] == tok2(text)["input_ids"] and tok.eos_token_id == tok2.eos_token_id
+
+
 # --- serving ------------------------------------------------------------------------------------
 
 
