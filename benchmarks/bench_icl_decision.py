@@ -5,6 +5,7 @@ the dual-library retrieval, the prompt and the LLM reply, timed per phase, tuned
     python benchmarks/bench_icl_decision.py --tasks close_fridge,phone_on_base --models tuned
     python benchmarks/bench_icl_decision.py --decoder token    # llama-cpp-python's own loop
     python benchmarks/bench_icl_decision.py --prefix-cache off # every prompt prefilled whole
+    python benchmarks/bench_icl_decision.py --top-logprobs 5   # the heat strip's request
 
 Prints per decision: the model, task, seed, demos, the planner's and the ICL reply's prompt
 tokens (of them, cached) with their prefill and decode seconds, the seconds of each phase, and
@@ -31,6 +32,7 @@ apply_openmp_env()  # passive OpenMP waits, set before anything loads libgomp (t
 
 from dr_core.data.paths import shipped_library_path  # noqa: E402
 from dr_core.llm.llama_cpp_local import FAST_GREEDY_ENV  # noqa: E402
+from dr_core.llm.logprobs import LogprobsClient  # noqa: E402
 from dr_core.methods import METHODS, build_planner, build_predictor, method_view  # noqa: E402
 from dr_core.predictors import PredictorQuery  # noqa: E402
 from dr_core.workspace import BackendConfig, Workspace  # noqa: E402
@@ -91,13 +93,15 @@ def phases(calls) -> Phases:
     )
 
 
-def decide(method, view, task: str, seed: int) -> Row:
+def decide(method, view, task: str, seed: int, top_logprobs: int = 0) -> Row:
     """One decision at the reset of ``task``'s episode ``seed``, as a rollout makes it."""
     env = view.make_env(task)
     try:
         descriptions, obs = env.reset(seed=seed)
         planner = build_planner(method, view, task=task, seed=seed)
         predictor = build_predictor(method, view, planner)
+        if top_logprobs:
+            predictor.llm = LogprobsClient(predictor.llm, top_logprobs)
         t = time.perf_counter()
         d = predictor.predict(PredictorQuery(instruction=descriptions[0], observation=obs))
         total = time.perf_counter() - t
@@ -137,6 +141,12 @@ def main() -> int:
         help="greedy decoding several tokens per pass (the default) or a token at a time",
     )
     ap.add_argument(
+        "--top-logprobs",
+        type=int,
+        default=0,
+        help="ask the ICL reply for k alternatives per token, as the Retrieval tab's heat strip does",
+    )
+    ap.add_argument(
         "--prefix-cache",
         choices=("on", "off"),
         default="on",
@@ -145,7 +155,7 @@ def main() -> int:
     args = ap.parse_args()
     # Read by every llama.cpp client, the planner's worker process included (it inherits it).
     os.environ[FAST_GREEDY_ENV] = "1" if args.decoder == "batched" else "0"
-    print(f"decoder: {args.decoder}")
+    print(f"decoder: {args.decoder}; top logprobs: {args.top_logprobs or 'none'}")
     seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
     rows: dict[tuple[str, bool], list[Row]] = {}
     print(
@@ -162,7 +172,7 @@ def main() -> int:
             view = method_view(method, ws)
             for task in [t.strip() for t in args.tasks.split(",") if t.strip()]:
                 for n, seed in enumerate(seeds):
-                    row = decide(method, view, task, seed)
+                    row = decide(method, view, task, seed, args.top_logprobs)
                     rows.setdefault((model, n > 0), []).append(row)
                     print(f"{model} | {task} | {seed} | {'cold' if n == 0 else 'warm'} | {row.text()}")
         finally:

@@ -393,9 +393,14 @@ class LlamaCppClient(BaseClient):
             if requested(settings):  # read the raw scores before the mask (llama.cpp's own
                 # logprobs need logits_all=True: a logits buffer of n_ctx x vocab floats)
                 proc = recorder = LogprobRecorder(requested(settings), len(tokens), proc)
+            grammar = recorder.inner if recorder is not None else proc
             try:
-                if self.fast_greedy and isinstance(proc, NumpyGrammarProcessor) and settings.temperature == 0:
-                    out = self._greedy(llm, tokens, reused, proc, settings)
+                if (
+                    self.fast_greedy
+                    and isinstance(grammar, NumpyGrammarProcessor)
+                    and settings.temperature == 0
+                ):
+                    out = self._greedy(llm, tokens, reused, grammar, settings, recorder)
                 else:
                     out = self._sampled(llm, tokens, proc, settings)
             finally:
@@ -458,10 +463,16 @@ class LlamaCppClient(BaseClient):
         return out
 
     def _greedy(
-        self, llm: Any, tokens: list[int], cached: int, proc: Any, settings: GenerationSettings
+        self,
+        llm: Any,
+        tokens: list[int],
+        cached: int,
+        proc: Any,
+        settings: GenerationSettings,
+        recorder: LogprobRecorder | None = None,
     ) -> dict:
         """Greedy constrained decoding, several tokens per pass (:mod:`dr_core.llm.llama_greedy`),
-        in the shape of a ``create_completion`` result."""
+        in the shape of a ``create_completion`` result; ``recorder`` gets each token's logits."""
 
         def text_of(ids: Sequence[int]) -> str:
             return llm.detokenize(list(ids)).decode("utf-8", "replace")
@@ -482,6 +493,7 @@ class LlamaCppClient(BaseClient):
                 max_new_tokens=settings.max_new_tokens,
                 tokenize=lambda t: llm.tokenize(t.encode("utf-8"), add_bos=False, special=False),
                 stop_check=stopped,
+                record=None if recorder is None else lambda ids, row: recorder(ids, row),
             )
         except (RuntimeError, ValueError) as e:
             llm.reset()

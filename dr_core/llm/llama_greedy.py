@@ -14,8 +14,9 @@ token ride along with the token just chosen, in the same pass:
   argmax; the first one that is not is replaced by that argmax, as greedy decoding would have.
 
 So a reply is the greedy reply, up to the float rounding of a batched pass against a
-one-token one (which can flip a near-tie). Sampling (temperature > 0) and logprob requests go
-through llama-cpp-python's own loop.
+one-token one (which can flip a near-tie). Logprob requests (the dashboard's heat strip) are
+decoded here too, every reply token's raw logits handed to a recorder; sampling
+(temperature > 0) goes through llama-cpp-python's own loop.
 """
 
 from __future__ import annotations
@@ -140,12 +141,16 @@ def greedy_decode(
     tokenize: Callable[[str], list[int]],
     lookup: LookupConfig | None = LookupConfig(),
     stop_check: Callable[[list[int]], bool] | None = None,
+    record: Callable[[list[int], np.ndarray], None] | None = None,
 ) -> GreedyResult:
     """The greedy reply to ``prompt`` under ``proc``'s grammar (see the module docstring).
 
     ``llm`` is a ``llama_cpp.Llama`` whose context holds ``prompt``'s first ``cached`` tokens
     (from an earlier request). ``stop_check(tokens)`` ends the reply early (the caller's stop
-    strings).
+    strings). ``record(ids, row)`` is called once per reply token, in order, with the tokens
+    before it and the raw logits that predicted it (a forced token's too: passes with forced
+    tokens then compute every position's logits), e.g. a
+    :class:`~dr_core.llm.logprobs.LogprobRecorder`.
     """
     eos = set(proc.eos)
     runs = _ForcedRuns(proc, tokenize)
@@ -167,11 +172,16 @@ def greedy_decode(
     def choose(row: np.ndarray) -> int:
         return int(np.argmax(proc(ids, row)))
 
+    def note(row: np.ndarray) -> None:  # row predicts the token appended next
+        if record is not None:
+            record(ids, row)
+
     def result(finish: str) -> GreedyResult:
         llm._ctx.kv_cache_seq_rm(-1, llm.n_tokens, -1)  # no rejected draft left in a saved state
         return GreedyResult(tuple(reply()), finish, passes, forced, drafted, accepted, prefill_s)
 
     while True:
+        note(logits)
         tid = choose(logits)
         if tid in eos:
             return result("stop")
@@ -180,25 +190,38 @@ def greedy_decode(
             return result("length")
         if stop_check is not None and stop_check(reply()):
             return result("stop")
-        run = list(runs.after(proc.state_of(0, reply())))[: min(room - 1, left())]
-        ids.extend(run)
-        forced += len(run)
-        if stop_check is not None and run and stop_check(reply()):
-            return result("stop")
-        draft = _valid_draft(proc, reply(), drafter.draft(ids) if drafter else [])
+        state = proc.state_of(0, reply())
+        run = list(runs.after(state))[: min(room - 1, left())]
+        # The state after the run, walked here: the grammar's own state cache only moves forward
+        # with the reply, and the run's tokens join the reply after the pass.
+        for t in run:
+            state = proc.automaton.walk(state, proc.index.texts.get(t, "\x00"))
+        draft = _valid_draft(proc, state, drafter.draft([*ids, *run]) if drafter else [])
         draft = draft[: max(0, min(room - 1 - len(run), left()))]
-        rows = _forward(llm, [tid, *run, *draft], all_logits=bool(draft))
+        rows = _forward(
+            llm, [tid, *run, *draft], all_logits=bool(draft) or (record is not None and bool(run))
+        )
         passes += 1
         drafted += len(draft)
+        # rows[k] predicts the token after batch position k: run[k], then the draft's first.
+        for k, t in enumerate(run):
+            if record is not None:
+                note(rows[k])
+            ids.append(t)
+        forced += len(run)
+        if stop_check is not None and run and stop_check(reply()):
+            _trim(llm, len(draft))
+            return result("stop")
         if not draft:
             logits = rows[-1]
             continue
-        # rows[k] predicts the token after batch position k: the draft's first after the run.
         base = len(run)
         kept = 0
         for d in draft:
-            if choose(rows[base + kept]) != d:
+            row = rows[base + kept]
+            if choose(row) != d:
                 break
+            note(row)
             ids.append(d)
             kept += 1
             if left() <= 0:
@@ -214,13 +237,17 @@ def greedy_decode(
         logits = rows[base + kept]
 
 
-def _valid_draft(proc: NumpyGrammarProcessor, gen: list[int], draft: list[int]) -> list[int]:
-    """The draft's longest start that the grammar allows after ``gen``."""
+def _trim(llm: Any, n: int) -> None:
+    """Drop the context's last ``n`` evaluated tokens (a draft the reply will not use)."""
+    llm.n_tokens -= n
+
+
+def _valid_draft(proc: NumpyGrammarProcessor, st: int, draft: list[int]) -> list[int]:
+    """The draft's longest start that the grammar allows from automaton state ``st``."""
     if not draft:
         return draft
     a = proc.automaton
     texts = proc.index.texts
-    st = proc.state_of(0, gen)
     out = []
     for t in draft:
         if t in proc.eos or t not in texts:

@@ -70,6 +70,42 @@ def test_several_tokens_per_pass_give_the_token_at_a_time_greedy_reply(llama_emb
     assert fast.completion_tokens == len(d.tokens) and fast.finish_reason == "stop"
 
 
+def test_logprobs_come_from_the_batched_loop_as_from_the_token_at_a_time_one(llama_embedded):
+    """The heat strip's request: every reply token (forced, drafted or chosen) gets the raw top
+    alternatives and the grammar's verdict, as the token-at-a-time loop gives them."""
+    from dataclasses import replace
+
+    settings = replace(GREEDY, top_logprobs=5)
+    con = SkillActionConstraint(SKILLS, upper=UPPER)
+    msgs = system_user(SYSTEM, QUERY)
+    try:
+        llama_embedded.fast_greedy = False
+        slow = llama_embedded.complete(msgs, settings, con)
+        llama_embedded.fast_greedy = True
+        llama_embedded.last_decode = None
+        fast = llama_embedded.complete(msgs, settings, con)
+    finally:
+        llama_embedded.fast_greedy = True
+    d = llama_embedded.last_decode
+    assert d is not None and d.forced > 0 and d.passes < len(d.tokens) / 2  # the batched loop ran
+    assert fast.text == slow.text and len(fast.logprobs) == len(slow.logprobs) > 20
+    diffs = []
+    for a, b in zip(fast.logprobs, slow.logprobs, strict=True):
+        assert (a.token, a.offset, a.allowed_count) == (b.token, b.offset, b.allowed_count)
+        diffs.append((abs(a.logprob - b.logprob), abs(a.allowed_mass - b.allowed_mass)))
+        # Batched and one-token passes round differently: compare the alternatives that are
+        # clearly apart from the rest.
+        clear = {x.token for x in b.top if x.logprob > b.top[-1].logprob + 0.1}
+        assert clear <= {x.token for x in a.top}, (a, b)
+        assert {x.token: x.allowed for x in a.top if x.token in clear} == {
+            x.token: x.allowed for x in b.top if x.token in clear
+        }
+    # Most tokens agree to the 4th digit; a few near-ties to ~0.1 (Q8_0 rounds a batch's
+    # activations together).
+    assert max(lp for lp, _ in diffs) < 0.3 and max(m for _, m in diffs) < 0.1
+    assert sorted(lp for lp, _ in diffs)[len(diffs) // 2] < 0.01
+
+
 def test_rejected_drafts_leave_nothing_behind_in_the_context(llama_embedded):
     first = _reply(llama_embedded, fast=True)
     d = llama_embedded.last_decode
