@@ -31,9 +31,11 @@ from dr_core.llm.threads import apply_openmp_env  # noqa: E402
 apply_openmp_env()  # passive OpenMP waits, set before anything loads libgomp (torch does)
 
 from dr_core.data.paths import shipped_library_path  # noqa: E402
+from dr_core.llm import Completion  # noqa: E402
 from dr_core.llm.llama_cpp_local import FAST_GREEDY_ENV  # noqa: E402
 from dr_core.llm.logprobs import LogprobsClient  # noqa: E402
 from dr_core.methods import METHODS, build_planner, build_predictor, method_view  # noqa: E402
+from dr_core.planning.agent import llm_call  # noqa: E402
 from dr_core.predictors import PredictorQuery  # noqa: E402
 from dr_core.workspace import BackendConfig, Workspace  # noqa: E402
 
@@ -69,15 +71,6 @@ class Row:
             f"{self.demos} | {self.plan_phases.text()} | {self.icl_phases.text()} | {self.plan_s:.1f} | "
             f"{self.retrieval_s:.2f} | {self.llm_s:.1f} | {self.total_s:.1f} | {self.parsed}"
         )
-
-
-def llm_call_of(completion: dict) -> dict:
-    return {
-        "prompt_tokens": completion.get("prompt_tokens") or 0,
-        "cached_prefix_tokens": completion.get("cached_prefix_tokens") or 0,
-        "latency_s": completion.get("latency_s") or 0.0,
-        "prefill_s": completion.get("prefill_s"),
-    }
 
 
 def phases(calls) -> Phases:
@@ -116,7 +109,7 @@ def decide(method, view, task: str, seed: int, top_logprobs: int = 0) -> Row:
         plan_phases=phases(last.calls if last is not None else ()),
         retrieval_s=s.get("retrieval", 0.0),
         llm_s=s.get("llm", float("nan")),
-        icl_phases=phases([llm_call_of(tr.llm)] if tr.llm else []),
+        icl_phases=phases([llm_call(Completion.from_dict(tr.llm))] if tr.llm else []),
         total_s=total,
         parsed="yes" if d.ok else "no: " + (tr.error or d.failure),
     )

@@ -493,7 +493,7 @@ class LlamaCppClient(BaseClient):
                 max_new_tokens=settings.max_new_tokens,
                 tokenize=lambda t: llm.tokenize(t.encode("utf-8"), add_bos=False, special=False),
                 stop_check=stopped,
-                record=None if recorder is None else lambda ids, row: recorder(ids, row),
+                record=recorder,
             )
         except (RuntimeError, ValueError) as e:
             llm.reset()

@@ -205,12 +205,12 @@ def greedy_decode(
         drafted += len(draft)
         # rows[k] predicts the token after batch position k: run[k], then the draft's first.
         for k, t in enumerate(run):
-            if record is not None:
+            if record is not None:  # rows holds every position only when recording
                 note(rows[k])
             ids.append(t)
         forced += len(run)
         if stop_check is not None and run and stop_check(reply()):
-            _trim(llm, len(draft))
+            llm.n_tokens -= len(draft)  # the draft is not part of the reply
             return result("stop")
         if not draft:
             logits = rows[-1]
@@ -235,11 +235,6 @@ def greedy_decode(
         if stop_check is not None and kept and stop_check(reply()):
             return result("stop")
         logits = rows[base + kept]
-
-
-def _trim(llm: Any, n: int) -> None:
-    """Drop the context's last ``n`` evaluated tokens (a draft the reply will not use)."""
-    llm.n_tokens -= n
 
 
 def _valid_draft(proc: NumpyGrammarProcessor, st: int, draft: list[int]) -> list[int]:

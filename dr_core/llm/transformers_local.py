@@ -90,7 +90,7 @@ def from_pretrained(model: str, gguf_file: str | None, dtype: Any) -> tuple[Any,
     load also writes the result as safetensors (float32: the dequantized weights exactly) to
     the user cache, and later loads read that folder in about a second.
     """
-    _, transformers = require_transformers()
+    torch, transformers = require_transformers()
     kw: dict[str, Any] = {"local_files_only": True}
     if gguf_file is None:
         tok = transformers.AutoTokenizer.from_pretrained(model, **kw)
@@ -99,7 +99,6 @@ def from_pretrained(model: str, gguf_file: str | None, dtype: Any) -> tuple[Any,
     if (converted / "config.json").is_file():
         tok = transformers.AutoTokenizer.from_pretrained(str(converted), **kw)
         return transformers.AutoModelForCausalLM.from_pretrained(str(converted), dtype=dtype, **kw), tok
-    torch, _ = require_transformers()
     tok = transformers.AutoTokenizer.from_pretrained(model, gguf_file=gguf_file, **kw)
     lm = transformers.AutoModelForCausalLM.from_pretrained(
         model, gguf_file=gguf_file, dtype=torch.float32, **kw
@@ -141,7 +140,6 @@ def _save_converted(lm: Any, tok: Any, dst: Path) -> None:
 
 def load_causal_lm(model: str, *, gguf_file: str | None = None, device: str = "auto", dtype: str = "auto"):
     """(model, tokenizer) for ``model`` (a folder or a cached hub id), loaded once per process."""
-    _, transformers = require_transformers()
     dev = resolve_device(device)
     key = (str(model), gguf_file, dev, dtype)
     with _LOAD_LOCK:

@@ -76,6 +76,7 @@ class MujocoEnv:
             raise EnvError(f"images must name some of {', '.join(IMAGE_KINDS)}, got {list(images)}")
         self.cameras = tuple(cameras)
         self.images = tuple(images)
+        self._image_kinds = {k: k in self.images for k in IMAGE_KINDS}  # CameraRenderer.render's flags
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.render_enabled = bool(render)
         self.specs = self._task.object_specs()
@@ -160,8 +161,11 @@ class MujocoEnv:
         """The current observation; images only if ``render`` (default: the env's setting)."""
         pos, quat = self.sim.ee_pose()
         d = self.sim.data
-        kinds = {k: k in self.images for k in IMAGE_KINDS}
-        cams = self.renderer.render(d, **kinds) if (self.render_enabled if render is None else render) else {}
+        cams = (
+            self.renderer.render(d, **self._image_kinds)
+            if (self.render_enabled if render is None else render)
+            else {}
+        )
         return Observation(
             gripper_pose=Pose(position=pos, quat_wxyz=quat),
             gripper_open=self.controller.gripper_open,
