@@ -134,14 +134,20 @@ def main() -> int:
     ap.add_argument("--reference", type=Path, help="a run of this bench to replay and compare with")
     ap.add_argument("--replay-only", action="store_true", help="with --reference: skip the live run")
     args = ap.parse_args()
+    if args.reference is not None and not (args.reference / "run.db").is_file():
+        ap.error(
+            f"--reference {args.reference} is not a run of this bench (no run.db); make one with --keep DIR"
+        )
+    if args.replay_only and args.reference is None:
+        ap.error("--replay-only replays a --reference run; give one")
+    if args.keep is not None and args.keep.exists():
+        ap.error(f"--keep {args.keep} exists; give a new folder")
     tmp = Path(tempfile.mkdtemp(prefix="bench-grid-"))
     try:
         library = copy_library(SHIPPED_LIBRARY, tmp / "library")
         n_tasks = len([t for t in args.tasks.split(",") if t.strip()])
         if not args.replay_only:
             live = args.keep or tmp / "live"
-            if live.exists():
-                raise SystemExit(f"{live} exists; give --keep a new folder")
             wall = run_grid(library, args.tasks, live)
             print(f"\nlive: {args.tasks}: {wall:.0f} s wall on {os.cpu_count()} cores")
             print(f"scaled to the {UNSEEN_TASKS} unseen tasks: {wall * UNSEEN_TASKS / n_tasks / 60:.0f} min")

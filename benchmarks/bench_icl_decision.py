@@ -33,7 +33,7 @@ apply_openmp_env()  # passive OpenMP waits, set before anything loads libgomp (t
 from dr_core.data.paths import shipped_library_path  # noqa: E402
 from dr_core.llm import Completion  # noqa: E402
 from dr_core.llm.llama_cpp_local import FAST_GREEDY_ENV  # noqa: E402
-from dr_core.llm.logprobs import LogprobsClient  # noqa: E402
+from dr_core.llm.logprobs import MAX_TOP_LOGPROBS, LogprobsClient  # noqa: E402
 from dr_core.methods import METHODS, build_planner, build_predictor, method_view  # noqa: E402
 from dr_core.planning.agent import llm_call  # noqa: E402
 from dr_core.predictors import PredictorQuery  # noqa: E402
@@ -149,7 +149,14 @@ def main() -> int:
     # Read by every llama.cpp client, the planner's worker process included (it inherits it).
     os.environ[FAST_GREEDY_ENV] = "1" if args.decoder == "batched" else "0"
     print(f"decoder: {args.decoder}; top logprobs: {args.top_logprobs or 'none'}")
-    seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
+    try:
+        seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
+    except ValueError:
+        ap.error(f"--seeds takes integers separated by commas, e.g. 0,1; got {args.seeds!r}")
+    if not seeds:
+        ap.error("--seeds needs at least one seed, e.g. 0,1")
+    if not 0 <= args.top_logprobs <= MAX_TOP_LOGPROBS:
+        ap.error(f"--top-logprobs must be in 0..{MAX_TOP_LOGPROBS}, got {args.top_logprobs}")
     rows: dict[tuple[str, bool], list[Row]] = {}
     print(
         "model | task | seed | task seen | demos | plan: tokens (cached) prefill s + decode s | "
