@@ -262,8 +262,8 @@ def build_planner(
 
 # The embedded SmolLM2 (135M, CPU) reads a compact prompt: the relative style (positions as
 # offsets from each skill's object, prompting/relative.py), which its adapters are trained on
-# (dr train-embedded); and, at the paper's 17 + 3 demos (~5k tokens, ~30 s a decision on 2
-# cores, more than it can use), 3 + 1 demos (~1k tokens, ~10 s). A method that names a prompt
+# (dr train-embedded); and 3 + 1 demos rather than the paper's 17 + 3, whose prompt is about
+# five times longer than a 135M model can use on a CPU. A method that names a prompt
 # style keeps it; one with other k_sim / k_cov keeps those.
 EMBEDDED_PROFILE = {"prompt_style": "relative", "k_sim": 3, "k_cov": 1}
 

@@ -1,4 +1,4 @@
-"""``dr train-embedded``: meta-train the embedded model for in-context recomposition (issue 16).
+"""``dr train-embedded``: meta-train the embedded model for in-context recomposition.
 
     dr train-embedded --steps 200 --out runs/train-embedded
 

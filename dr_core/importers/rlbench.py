@@ -167,7 +167,7 @@ def find_episodes(root: str | Path, tasks: Iterable[str] | None = None) -> list[
 
     def ref_for(p: Path) -> EpisodeRef:
         # A symlinked episode that leaves the dataset keeps its own path (and is refused at
-        # import); the others are named by their real path as before.
+        # import); the others are named by their real path.
         real = p.resolve()
         ref = _describe(real if real.is_relative_to(base) else p.absolute())
         return replace(ref, root=base)

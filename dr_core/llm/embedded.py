@@ -115,7 +115,7 @@ def _load_tuned(folder: str, gguf_file: str | None, device: str, adapter: LoraAd
 
 
 def embedded_q8_path() -> Path:
-    """The shipped Q4_1 file re-encoded as Q8_0 in the user cache (made on first use, ~1 s).
+    """The shipped Q4_1 file re-encoded as Q8_0 in the user cache (made once, on first use).
 
     llama.cpp evaluates Q8_0 about twice as fast as Q4_1 on a CPU (it has no repacked Q4_1
     kernels), and Q8_0 represents each Q4_1 weight almost exactly.

@@ -12,12 +12,12 @@ On a 2-core CPU it decodes the embedded SmolLM2 several times faster than transf
   prompt that shares its start with any recent one (the same demos under another query, the
   same prompt under another sampling seed) skips the shared part.
 - Greedy constrained replies are decoded several tokens per forward pass: the tokens the grammar
-  forces and prompt-lookup drafts the model confirms (:mod:`dr_core.llm.llama_greedy`; ~35%
-  less LLM time per ICL decision on 2 cores).
+  forces and prompt-lookup drafts the model confirms (:mod:`dr_core.llm.llama_greedy`;
+  ``benchmarks/bench_icl_decision.py`` measures the gain).
 - Loaded models are cached per process, keyed by file and context size.
 - Threads: OpenMP threads that sleep instead of spinning while they wait, and a thread count
-  decided per request (:mod:`dr_core.llm.threads`); on a busy machine, spinning threads on all
-  cores decoded 15-50x slower.
+  decided per request (:mod:`dr_core.llm.threads`): on a busy machine, threads spinning on all
+  cores fight the other processes for them.
 - :func:`requantize` re-encodes a GGUF once (e.g. Q4_1 -> Q8_0): llama.cpp has fast repacked CPU
   kernels for Q8_0/Q4_0 but not Q4_1, and Q8_0 holds every Q4_1 value almost exactly.
 """

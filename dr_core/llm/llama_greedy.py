@@ -36,7 +36,7 @@ class LookupConfig:
     """Prompt-lookup drafting: match the last ``max_ngram``..``min_ngram`` tokens in the prompt
     and the reply so far, and propose up to ``max_draft`` tokens that followed the match.
 
-    A rejected draft token still costs its share of the pass (~7 ms on 2 cores), so the draft
+    A rejected draft token still costs its share of the pass, so the draft
     length adapts: it doubles after a draft the model took whole, and shrinks to one more than
     the model took otherwise.
     """

@@ -12,8 +12,8 @@ them at an OpenMP barrier after it. Two things can make that collapse on a busy 
 - **Descheduled threads.** Every barrier waits for the slowest thread. While waiting spins, a
   thread that lost its core stalls the others on every op, so fewer threads (one per free core)
   do better. Once waiting sleeps, a waiting thread costs nothing and each thread claims its
-  share of a busy core: on 2 cores beside two busy loops, all cores decoded 2-5x faster than
-  one thread (``benchmarks/bench_decode_under_load.py``).
+  share of a busy core, so all cores beat one thread beside busy processes
+  (``benchmarks/bench_decode_under_load.py`` measures both).
 
 So :func:`decide_threads` gives every core when the waits sleep, and one thread per free core
 (re-measured per request) when they spin: the user asked for a spin, or libgomp loaded before

@@ -67,7 +67,7 @@ class TokenVocab:
 
         An ASCII alphabet gets the one trie of every ASCII token: a grammar walks it as fast
         (a character it cannot read ends the branch), and each plan's grammar (other object
-        names, other letters) would otherwise build its own trie, ~0.3 s per request.
+        names, other letters) would otherwise build its own trie on every request.
         """
         if alphabet <= _ASCII:
             alphabet = _ASCII

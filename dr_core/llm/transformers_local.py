@@ -86,9 +86,9 @@ def from_pretrained(model: str, gguf_file: str | None, dtype: Any) -> tuple[Any,
     """A fresh (model, tokenizer) from a folder, or from a GGUF file in it.
 
     transformers reads a GGUF by parsing its metadata (the whole vocabulary) and dequantizing
-    every tensor, ~25 s for the 135M embedded model on 2 cores, on each load. So the first
-    load also writes the result as safetensors (float32: the dequantized weights exactly) to
-    the user cache, and later loads read that folder in about a second.
+    every tensor on each load, which costs far more than reading weights. So the first load
+    also writes the result as safetensors (float32: the dequantized weights exactly) to the
+    user cache, and later loads read that folder.
     """
     torch, transformers = require_transformers()
     kw: dict[str, Any] = {"local_files_only": True}

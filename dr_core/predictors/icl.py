@@ -84,7 +84,7 @@ def query_draw_seed(random_seed: int, query: int) -> int:
     """The seed of the random baseline's draw for the ``query``-th query of an episode: X-ICM
     seeds once (42) and draws anew per query; so does this, reproducibly per (seed, query)."""
     if query == 0:
-        return int(random_seed)  # the first draw is the seed's own, as before
+        return int(random_seed)  # the first draw is the seed's own
     return int(np.random.default_rng([int(random_seed), int(query)]).integers(2**31 - 1))
 
 

@@ -1,4 +1,4 @@
-"""Meta-training data for the embedded model (issue 16): in-context recomposition episodes."""
+"""Meta-training data for the embedded model: in-context recomposition episodes."""
 
 from dr_core.training.recipe import (
     RecipeError,

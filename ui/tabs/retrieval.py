@@ -144,7 +144,7 @@ def _whatif_summary(w: dict[str, Any] | None) -> str:
         return ""
     changed = w["changed"]
     if not changed:
-        return "**Same action integers** as before the edit."
+        return "**Same action integers** as the unedited prompt's."
     items = ", ".join(f"action {a} {f}: {b} → {n}" for a, f, b, n in changed[:12])
     return f"**{len(changed)} integer(s) changed:** {items}" + (" …" if len(changed) > 12 else "")
 
