@@ -26,8 +26,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from dr_core.actions import ActionCodec  # noqa: E402
 from dr_core.llm import ActionListConstraint, SkillPlanConstraint  # noqa: E402
 from dr_core.llm.constraints import grammar_processor  # noqa: E402
+
+UPPER = ActionCodec.rlbench().upper  # the paper's RLBench grid, whose bins the prompts' actions use
 
 SYSTEM = (
     "You are a Franka Panda robot with a parallel gripper. Demonstrations are given as "
@@ -145,7 +148,7 @@ def processor_only(engines, repeat: int = 20) -> None:
     actions = "[[52, 40, 3, 36, 18, 36, 1], [52, 40, 3, 7, 18, 18, 0]]"
     plan = "Reach[red_block], Grasp[red_block], Place[red_block, plate]"
     cases = [
-        ("actions", ActionListConstraint(max_actions=2), actions),
+        ("actions", ActionListConstraint(max_actions=2, upper=UPPER), actions),
         ("plan", SkillPlanConstraint(objects=["red_block", "plate"], max_steps=4), plan),
     ]
     print("processor alone (no model), CPU time per token, a fresh processor per request:")
@@ -178,7 +181,13 @@ def main() -> None:
     except ImportError:
         have_xgrammar = False
     grammars = [
-        ("actions", ActionListConstraint(max_actions=args.actions), SYSTEM, QUERIES, 24 * args.actions + 8),
+        (
+            "actions",
+            ActionListConstraint(max_actions=args.actions, upper=UPPER),
+            SYSTEM,
+            QUERIES,
+            24 * args.actions + 8,
+        ),
         (
             "plan",
             SkillPlanConstraint(objects=["red_block", "plate"], max_steps=4),

@@ -25,6 +25,8 @@ from dr_core.actions import ActionCodec  # noqa: E402
 from dr_core.llm import ActionListConstraint, ConstraintViolation, GenerationSettings, system_user  # noqa: E402
 from dr_core.llm.embedded import EmbeddedLLM  # noqa: E402
 
+CODEC = ActionCodec.rlbench()  # the paper's RLBench grid: the synthetic demos' actions are on it
+
 SYSTEM = (
     "You are a Franka Panda robot arm with a parallel gripper. Each demonstration is written as "
     "[task_instruction, observation] > [7-dim action_1, ..., action_N], where an action is "
@@ -63,8 +65,8 @@ def prompts(n: int, k_demos: int, seed: int = 42) -> list[tuple[str, str]]:
 
 
 def validity(llm: EmbeddedLLM, items, settings: GenerationSettings, max_actions: int) -> dict:
-    lenient = ActionListConstraint(max_actions=max_actions, upper=ActionCodec().upper)
-    strict = ActionListConstraint(max_actions=max_actions, lenient=False)
+    lenient = ActionListConstraint(max_actions=max_actions, upper=CODEC.upper)
+    strict = ActionListConstraint(max_actions=max_actions, upper=CODEC.upper, lenient=False)
     res = {}
     for mode in ("unconstrained", "constrained"):
         ok = ok_strict = 0
@@ -99,7 +101,7 @@ def prefix_reuse(llm: EmbeddedLLM, items, settings: GenerationSettings, max_acti
     Two clients share the loaded model; their calls alternate step by step so that load from
     other processes hits both alike. Figures are medians over the later steps.
     """
-    con = ActionListConstraint(max_actions=max_actions)
+    con = ActionListConstraint(max_actions=max_actions, upper=CODEC.upper)
     warm = EmbeddedLLM(device="cpu", prefix_cache=True)
     cold = EmbeddedLLM(device="cpu", prefix_cache=False)
     lat: dict[str, list[float]] = {"reuse": [], "no_reuse": []}
@@ -135,7 +137,7 @@ def planner_validity(llm: EmbeddedLLM) -> dict:
 
     out = {}
     for constrained in (False, True):
-        agent = PlanningAgent(llm, constrained=constrained, max_attempts=1)
+        agent = PlanningAgent(llm, codec=CODEC, constrained=constrained, max_attempts=1)
         ok, samples = 0, []
         for instruction, objects in PLANNER_TASKS:
             scene = SceneState(objects=objects, gripper_open=True, gripper_position=(0.2, 0.0, 1.1))

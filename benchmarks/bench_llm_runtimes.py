@@ -17,7 +17,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from dr_core.actions import ActionCodec  # noqa: E402
 from dr_core.llm import ActionListConstraint, GenerationSettings, system_user  # noqa: E402
+
+UPPER = ActionCodec.rlbench().upper  # the paper's RLBench grid, whose bins the prompts' actions use
 
 SYSTEM = (
     "You control a Franka Panda robot arm. Each action is [ix, iy, iz, iroll, ipitch, iyaw, gripper]. "
@@ -46,7 +49,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeat", type=int, default=2)
     args = ap.parse_args()
-    con = ActionListConstraint(max_actions=4, min_actions=4)
+    con = ActionListConstraint(max_actions=4, min_actions=4, upper=UPPER)
     rows = []
     for name, client in clients(args.threads):
         if name.startswith("transformers"):

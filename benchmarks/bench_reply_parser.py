@@ -54,7 +54,7 @@ def main() -> None:
     from dr_core.prompting.parser import MAX_REPLY_CHARS
     from dr_core.prompting.relative import parse_relative
 
-    codec = ActionCodec()
+    codec = ActionCodec.rlbench()
     print(f"size cap: {MAX_REPLY_CHARS:,} characters; best of {args.repeat} runs")
     print(f"{'reply':>22s} {'chars':>9s} {'parse_relative':>15s} {'parse_actions':>14s}  result")
     sizes = [1_000, 4_000, 16_000, 64_000]

@@ -27,10 +27,12 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from dr_core.action_text import ActionGrammar
 from dr_core.data.records import Action, DiscreteAction, QuatWXYZ, Vec3, normalize_quat_wxyz
 from dr_core.exceptions import ActionError, ConfigError
 
@@ -69,7 +71,8 @@ class ActionCodec:
     """Encode end-effector targets to the LLM's 7 ints and back (paper appendix).
 
     Args:
-        bounds_min, bounds_max: the workspace box in metres.
+        bounds_min, bounds_max: the workspace box in metres (no default: a box that is not the
+            data's clips every action; :meth:`rlbench` is the paper's).
         voxels: V, bins per translation axis (paper: 100).
         rot_step_deg: Delta, the rotation bin width in degrees (paper: 5); must divide 360.
         rotation_rounding: ``floor`` (the paper's appendix) or ``round`` (X-ICM's code).
@@ -77,8 +80,8 @@ class ActionCodec:
 
     def __init__(
         self,
-        bounds_min: Sequence[float] = RLBENCH_BOUNDS_MIN,
-        bounds_max: Sequence[float] = RLBENCH_BOUNDS_MAX,
+        bounds_min: Sequence[float],
+        bounds_max: Sequence[float],
         voxels: int = 100,
         rot_step_deg: float = 5,
         rotation_rounding: str = "floor",
@@ -113,6 +116,12 @@ class ActionCodec:
             f"voxels={self.voxels}, rot_step_deg={self.rot_step_deg:g}, "
             f"rotation_rounding={self.rotation_rounding!r})"
         )
+
+    @classmethod
+    def rlbench(cls, **options: Any) -> ActionCodec:
+        """The paper's grid: RLBench's workspace box, with ``voxels``, ``rot_step_deg`` or
+        ``rotation_rounding`` as given (else 100 voxels and 5 degrees)."""
+        return cls(RLBENCH_BOUNDS_MIN, RLBENCH_BOUNDS_MAX, **options)
 
     def with_rounding(self, rotation_rounding: str) -> ActionCodec:
         """The same grid with another rotation binning (``floor`` or ``round``)."""
@@ -219,21 +228,18 @@ class ActionCodec:
 
     def validate(self, action: Sequence[int]) -> DiscreteAction:
         """Check a 7-int action; raise :class:`ActionError` naming the valid ranges."""
+        grammar = ActionGrammar.for_actions(self.upper)
         values = list(action)
-        if len(values) != 7:
+        if len(values) != grammar.arity:
             raise ActionError(
-                "an action has 7 ints [ix, iy, iz, iroll, ipitch, iyaw, gripper], "
-                f"got {len(values)}: {values}"
+                f"an action has {grammar.arity} ints {grammar.field_list()}, got {len(values)}: {values}"
             )
-        out = []
-        names = ("ix", "iy", "iz", "iroll", "ipitch", "iyaw", "gripper")
-        for name, v, hi in zip(names, values, self.upper, strict=True):
-            if not _is_integer(v):
-                raise ActionError(f"{name} must be an integer, got {v!r}; valid: {self.range_text()}")
-            if not 0 <= int(v) <= hi:
-                raise ActionError(f"{name}={int(v)} is out of range 0..{hi}; valid: {self.range_text()}")
-            out.append(int(v))
-        return tuple(out)  # type: ignore[return-value]
+        # An integral float or a numpy integer is a bin; anything else is reported as written.
+        ints = [int(v) if _is_integer(v) else v for v in values]
+        problems = grammar.problems(ints)
+        if problems:
+            raise ActionError(f"{problems[0].message}; valid: {self.range_text()}")
+        return tuple(ints)  # type: ignore[return-value]
 
     def decode(self, action: Sequence[int]) -> tuple[Vec3, QuatWXYZ, bool]:
         """7 ints -> (position at the voxel centre, normalised quat_wxyz with w >= 0, gripper_open)."""

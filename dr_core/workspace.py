@@ -271,7 +271,7 @@ class Workspace:
                 from dr_core.planning import PlanExampleIndex
 
                 cache.clear()
-                cache[key] = PlanExampleIndex.from_demos(self.demos(), self.codec)
+                cache[key] = PlanExampleIndex.from_demos(self.demos())
             return cache[key]
 
     def make_env(self, task: str, backend: str = "mujoco", **kwargs: Any) -> Any:

@@ -22,7 +22,7 @@ def build_demo(
     codec: ActionCodec | None = None,
 ) -> Demo:
     """A demo with one keyframe per skill plus o_0; poses walk along x so actions differ."""
-    codec = codec or ActionCodec()
+    codec = codec or ActionCodec.rlbench()
     k = len(skills)
     g = list(gripper_open) if gripper_open is not None else [True] * (k + 1)
     assert len(g) == k + 1

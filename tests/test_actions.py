@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from dr_core.actions import EDGE_EPS, ActionCodec, quat_wxyz_to_xyzw, quat_xyzw_to_wxyz
 from dr_core.exceptions import ActionError, ConfigError
 
-CODEC = ActionCodec()  # RLBench bounds, V = 100, Delta = 5
+CODEC = ActionCodec.rlbench()  # RLBench bounds, V = 100, Delta = 5
 HALF_DIAG = float(np.linalg.norm(CODEC.resolution)) / 2
 
 
@@ -82,7 +82,7 @@ def test_bad_codec_settings():
     with pytest.raises(ConfigError, match="bounds_max must exceed bounds_min"):
         ActionCodec((0, 0, 0), (1, 0, 1))
     with pytest.raises(ConfigError, match="divide 360"):
-        ActionCodec(rot_step_deg=7)
+        ActionCodec.rlbench(rot_step_deg=7)
     with pytest.raises(ActionError, match="non-zero"):
         CODEC.encode((0, 0, 1), (0, 0, 0, 0), True)
 
@@ -188,14 +188,14 @@ def _xicm_bins(quat_wxyz):
 
 
 def test_round_matches_x_icms_binning_and_wraps_72_to_0():
-    codec = ActionCodec(rotation_rounding="round")
+    codec = ActionCodec.rlbench(rotation_rounding="round")
     rng = np.random.default_rng(3)
     for q in Rotation.random(50, random_state=4).as_quat():
         wxyz = quat_xyzw_to_wxyz(q)
         assert list(codec.encode((0.2, 0.0, 1.0), wxyz, True)[3:6]) == _xicm_bins(wxyz)
     # 178 degrees of yaw: floor keeps bin 71, X-ICM rounds to 72, which wraps to 0
     q = quat_xyzw_to_wxyz(Rotation.from_euler("xyz", [0, 0, 178], degrees=True).as_quat())
-    assert ActionCodec().encode((0.2, 0.0, 1.0), q, True)[5] == 71
+    assert ActionCodec.rlbench().encode((0.2, 0.0, 1.0), q, True)[5] == 71
     assert codec.encode((0.2, 0.0, 1.0), q, True)[5] == 0
     assert rng is not None
 
@@ -209,19 +209,19 @@ def test_round_halves_the_mean_rotation_error():
             errs.append(np.degrees((back.inv() * q).magnitude()))
         return float(np.mean(errs))
 
-    floor, rnd = mean_err(ActionCodec()), mean_err(ActionCodec(rotation_rounding="round"))
+    floor, rnd = mean_err(ActionCodec.rlbench()), mean_err(ActionCodec.rlbench(rotation_rounding="round"))
     assert rnd < 0.7 * floor
 
 
 @given(st.lists(st.integers(0, 71), min_size=3, max_size=3))
 @settings(max_examples=60, deadline=None)
 def test_round_encode_decode_round_trip(rot):
-    codec = ActionCodec(rotation_rounding="round")
+    codec = ActionCodec.rlbench(rotation_rounding="round")
     a = (10, 20, 30, rot[0], min(max(rot[1], 19), 53), rot[2], 1)  # off gimbal lock (pitch +-90)
     assert codec.encode(*codec.decode(a)) == a
 
 
 def test_bad_rotation_rounding_names_the_valid_ones():
     with pytest.raises(ConfigError, match="floor, round"):
-        ActionCodec(rotation_rounding="ceil")
-    assert ActionCodec().with_rounding("round").rotation_rounding == "round"
+        ActionCodec.rlbench(rotation_rounding="ceil")
+    assert ActionCodec.rlbench().with_rounding("round").rotation_rounding == "round"

@@ -10,7 +10,7 @@ from __future__ import annotations
 import html
 from typing import Any
 
-from dr_core.llm.constraints import ACTION_FIELDS
+from dr_core.action_text import ACTION_FIELDS
 
 CSS = """
 <style>

@@ -71,7 +71,7 @@ class RLBenchImportConfig:
     object_names: ObjectNames | None = None
     min_object_pixels: int = 5
     scene_at_every_keyframe: bool = True
-    codec: ActionCodec = field(default_factory=ActionCodec)
+    codec: ActionCodec = field(default_factory=ActionCodec.rlbench)
     stop_atol: float = 0.1
     stop_buffer: int = 4
 

@@ -4,7 +4,7 @@ A predictor builds its prompt as system text + user text and calls::
 
     llm = make_llm("embedded")                       # or "openai", "transformers:<path>"
     reply = llm.complete(system_user(system, user), GenerationSettings(),
-                         ActionListConstraint(max_actions=10))
+                         ActionListConstraint(upper=codec.upper, max_actions=10))
     reply.value   # ((ix, iy, iz, iroll, ipitch, iyaw, g), ...), already range-checked
 
 Heavy backends (torch, transformers) are imported only when their client is built.

@@ -26,7 +26,7 @@ from collections.abc import Collection, Sequence
 from functools import cached_property
 from typing import Any, Protocol, runtime_checkable
 
-from dr_core.actions import ActionCodec
+from dr_core.action_text import ActionGrammar
 from dr_core.exceptions import SkillLabelError
 from dr_core.llm.exceptions import ConstraintViolation, LLMConfigError
 from dr_core.llm.grammar import Automaton, Node, Rep, alt, int_range, opt, seq, to_gbnf, to_regex
@@ -44,7 +44,6 @@ from dr_core.skills import SkillLabel, Vocabulary, default_vocabulary, parse_pla
 _SEP = seq(",", opt(" "))  # ", " or "," between items
 _FENCE_RE = re.compile(r"^```[a-zA-Z]*\s*(.*?)\s*```$", re.S)
 _OBJ_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]*$")
-ACTION_FIELDS = ("ix", "iy", "iz", "iroll", "ipitch", "iyaw", "gripper")
 
 
 @runtime_checkable
@@ -154,10 +153,17 @@ def _strip(text: str) -> str:
     return m.group(1).strip() if m else s
 
 
+def _upper(upper: Sequence[int]) -> tuple[int, ...]:
+    u = tuple(int(x) for x in upper)
+    if len(u) != 7 or any(x < 0 for x in u):
+        raise LLMConfigError(f"upper must be 7 non-negative ints (ActionCodec.upper), got {u}")
+    return u
+
+
 class ActionListConstraint(GrammarConstraint):
     """Replies like ``[[50, 20, 30, 36, 18, 36, 1], [...]]``: 1..max_actions lists of 7 ints,
-    each int within its bin range (``ActionCodec.upper``: 0..99 for positions, 0..71 for
-    rotations, 0/1 for the gripper by default).
+    each int within its bin range ``0..upper`` (the codec's ``ActionCodec.upper``; on the
+    paper's grid 0..99 for positions, 0..71 for rotations, 0/1 for the gripper).
 
     ``lenient`` accepts prose around the list (the outermost ``[[ ... ]]`` span is parsed);
     with ``lenient=False`` the reply must be the list alone.
@@ -168,14 +174,13 @@ class ActionListConstraint(GrammarConstraint):
     def __init__(
         self,
         *,
+        upper: Sequence[int],
         max_actions: int = 10,
         min_actions: int = 1,
-        upper: Sequence[int] | None = None,
         lenient: bool = True,
     ):
-        self.upper = tuple(int(u) for u in (upper if upper is not None else ActionCodec().upper))
-        if len(self.upper) != 7 or any(u < 0 for u in self.upper):
-            raise LLMConfigError(f"upper must be 7 non-negative ints (ActionCodec.upper), got {self.upper}")
+        self.upper = _upper(upper)
+        self.action_grammar = ActionGrammar.for_actions(self.upper)
         if not 1 <= min_actions <= max_actions:
             raise LLMConfigError(
                 f"need 1 <= min_actions <= max_actions, got min={min_actions} max={max_actions}"
@@ -185,7 +190,7 @@ class ActionListConstraint(GrammarConstraint):
         self.lenient = lenient
         self.description = (
             f"a list of {min_actions} to {max_actions} actions, each a list of 7 integers "
-            f"[ix, iy, iz, iroll, ipitch, iyaw, gripper] with {self.range_text()}, "
+            f"{self.action_grammar.field_list()} with {self.range_text()}, "
             "e.g. [[50, 40, 30, 36, 18, 36, 1]]"
         )
 
@@ -230,16 +235,14 @@ class ActionListConstraint(GrammarConstraint):
             )
         out = []
         for k, a in enumerate(data):
-            if not isinstance(a, list) or len(a) != 7:
+            if not isinstance(a, list) or len(a) != self.action_grammar.arity:
                 n = len(a) if isinstance(a, list) else type(a).__name__
                 raise ConstraintViolation(f"action {k + 1} must be a list of 7 integers, got {n}: {a!r}")
-            for name, v, hi in zip(ACTION_FIELDS, a, self.upper, strict=True):
-                if isinstance(v, bool) or not isinstance(v, int):
-                    raise ConstraintViolation(f"action {k + 1}: {name} must be an integer, got {v!r}")
-                if not 0 <= v <= hi:
-                    raise ConstraintViolation(
-                        f"action {k + 1}: {name}={v} is out of range 0..{hi}; valid: {self.range_text()}"
-                    )
+            problems = self.action_grammar.problems(a)
+            if problems:
+                first = problems[0]
+                valid = "" if first.kind == "not_integer" else f"; valid: {self.range_text()}"
+                raise ConstraintViolation(f"action {k + 1}: {first.message}{valid}")
             out.append(tuple(a))
         return tuple(out)
 
@@ -253,15 +256,14 @@ class SkillActionConstraint(GrammarConstraint):
 
     name = "skill_actions"
 
-    def __init__(self, skills: Sequence[str], *, upper: Sequence[int] | None = None):
+    def __init__(self, skills: Sequence[str], *, upper: Sequence[int]):
         self.skills = tuple(str(s) for s in skills)
         if not self.skills:
             raise LLMConfigError("a skill-action reply needs at least one plan skill")
         if any(("\n" in s or ":" in s) for s in self.skills):
             raise LLMConfigError(f"skill labels cannot hold ':' or a newline: {self.skills}")
-        self.upper = tuple(int(u) for u in (upper if upper is not None else ActionCodec().upper))
-        if len(self.upper) != 7 or any(u < 0 for u in self.upper):
-            raise LLMConfigError(f"upper must be 7 non-negative ints (ActionCodec.upper), got {self.upper}")
+        self.upper = _upper(upper)
+        self.step_grammar = ActionGrammar.for_steps(self.upper)
         self.description = (
             f"{len(self.skills)} lines, one per plan skill in order, each 'Skill: [dx, dy, dz, iroll, "
             f"ipitch, iyaw, gripper]' with dx, dy, dz in -{self.upper[0]}..{self.upper[0]}, angles in "
@@ -318,17 +320,15 @@ class SkillActionConstraint(GrammarConstraint):
                 raise ConstraintViolation(
                     f"line {k + 1}: {_short(body)} is not a list of 7 integers"
                 ) from None
-            if (
-                not isinstance(a, list)
-                or len(a) != 7
-                or any(isinstance(v, bool) or not isinstance(v, int) for v in a)
-            ):
+            problems = (
+                self.step_grammar.problems(a)
+                if isinstance(a, list) and len(a) == self.step_grammar.arity
+                else None
+            )
+            if problems is None or any(p.kind == "not_integer" for p in problems):
                 raise ConstraintViolation(f"line {k + 1}: {_short(body)} is not a list of 7 integers")
-            for j, (v, u) in enumerate(zip(a, self.upper, strict=True)):
-                lo = -u if j < 3 else 0
-                if not lo <= v <= u:
-                    field = ("dx", "dy", "dz")[j] if j < 3 else ACTION_FIELDS[j]
-                    raise ConstraintViolation(f"line {k + 1}: {field}={v} is out of range {lo}..{u}")
+            if problems:
+                raise ConstraintViolation(f"line {k + 1}: {problems[0].message}")
             out.append(tuple(a))
         return tuple(out)
 

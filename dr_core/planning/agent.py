@@ -262,7 +262,7 @@ class PlanningAgent:
 
     Args:
         llm: the chat model (the paper: Qwen2.5-7B-Instruct; offline: the embedded SmolLM2).
-        codec: voxelises positions for the prompt (the predictor's codec).
+        codec: voxelises positions for the prompt: the predictor's codec (the library's or the env's).
         max_steps: most skills in a plan.
         max_attempts: validate-and-retry rounds when the client itself does not enforce the
             grammar (clients built on :class:`~dr_core.llm.BaseClient` retry on their own).
@@ -284,7 +284,7 @@ class PlanningAgent:
         self,
         llm: LLMClient,
         *,
-        codec: ActionCodec | None = None,
+        codec: ActionCodec,
         vocabulary: Vocabulary | None = None,
         max_steps: int = 20,
         max_attempts: int = 3,
@@ -298,7 +298,7 @@ class PlanningAgent:
         grasp_rule: GraspRule | None = None,
     ):
         self.llm = llm
-        self.codec = codec or ActionCodec()
+        self.codec = codec
         self.vocabulary = vocabulary or default_vocabulary()
         self.max_steps = max_steps
         self.max_attempts = max(1, int(max_attempts))

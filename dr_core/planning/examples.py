@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dr_core.actions import ActionCodec
 from dr_core.data.records import Demo
 
 # Words that say nothing about the task; prepositions stay ("in" the bin vs "on" the plate).
@@ -92,7 +91,7 @@ class PlanExampleIndex:
         self.verbs = frozenset(v for v in self._verb if v)
 
     @classmethod
-    def from_demos(cls, demos: Sequence[Demo], codec: ActionCodec | None = None) -> PlanExampleIndex:
+    def from_demos(cls, demos: Sequence[Demo]) -> PlanExampleIndex:
         """The demos whose every segment is labelled (a partly labelled plan would teach gaps)."""
         out = []
         for d in demos:

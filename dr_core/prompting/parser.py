@@ -2,7 +2,9 @@
 
 X-ICM takes every innermost ``[...]`` with 7 ints and silently substitutes a default action on
 failure. Here nothing is substituted: a list that is not a valid action is dropped and reported
-with its kind and position, so a user can see exactly why a prompt led to a bad action.
+with its kind and position, so a user can see exactly why a prompt led to a bad action. Each
+list is read and checked by :class:`dr_core.action_text.ActionGrammar` on the ranges of the
+codec in use, the reader the relative style, the grammar constraints and the robot panel share.
 
 Issue kinds (errors make ``ok`` False; warnings do not):
 - errors: ``no_list``, ``wrong_arity``, ``not_integer``, ``out_of_range``, ``unclosed_list``,
@@ -16,12 +18,14 @@ Issue kinds (errors make ``ok`` False; warnings do not):
 from __future__ import annotations
 
 import re
-import unicodedata
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from dr_core.actions import ActionCodec
+from dr_core.action_text import SHOWN, ActionGrammar, shorten
 from dr_core.data.records import DiscreteAction
+
+if TYPE_CHECKING:
+    from dr_core.actions import ActionCodec
 
 ERROR_KINDS = (
     "no_list",
@@ -38,14 +42,7 @@ WARNING_KINDS = ("prose", "skill_label", "plan_mismatch")
 # an unconstrained server or a degenerate model, and is refused before it is scanned.
 MAX_REPLY_CHARS = 65_536
 
-_INNER = re.compile(r"\[([^\[\]]*)\]")
-# Python's \d and int() also take other scripts' digits ('٣' is 3); a bin is written in 0-9.
-_INT = re.compile(r"[+-]?[0-9]+", re.ASCII)
-# A bin index has at most a few digits; longer numbers are out of range without converting
-# them (int() of thousands of digits is slow, and refused past 4300 digits).
-_MAX_DIGITS = 9
-_SHOWN = 80  # characters of reply text quoted in a message
-_NAMES = ("ix", "iy", "iz", "iroll", "ipitch", "iyaw", "gripper")
+_INNER = re.compile(r"\[[^\[\]]*\]")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -113,11 +110,6 @@ class ParseResult:
         }
 
 
-def _short(text: str) -> str:
-    """``text`` cut to a length a message can quote."""
-    return text if len(text) <= _SHOWN else text[: _SHOWN - 3] + "..."
-
-
 def _label_before(reply: str, start: int) -> int | None:
     """Start of an identifier directly before ``reply[start]`` (``Grasp[cup]``), else None.
 
@@ -144,23 +136,8 @@ def too_long(reply: str) -> ParseIssue | None:
         message=f"reply is {len(reply):,} characters; the parser reads at most {MAX_REPLY_CHARS:,} "
         "(a reply of actions is a few thousand), so none of it was read",
         span=(0, len(reply)),
-        text=reply[:_SHOWN],
+        text=reply[:SHOWN],
     )
-
-
-def non_ascii_digit(text: str, offset: int = 0) -> str | None:
-    """A note naming the first digit of another script in ``text`` and its position in the reply
-    (``text`` starts at character ``offset``), or None when every digit is 0-9."""
-    for k, ch in enumerate(text):
-        if ch.isdecimal() and not ch.isascii():
-            name = unicodedata.name(ch, "a digit")
-            return f"{ch!r} (U+{ord(ch):04X} {name}) at character {offset + k} is not one of the digits 0-9"
-    return None
-
-
-def _to_int(x: str) -> int | None:
-    """The integer of a checked digit string, or None when it has too many digits."""
-    return int(x) if len(x.lstrip("+-")) <= _MAX_DIGITS else None
 
 
 def _prose_issues(reply: str, covered: list[tuple[int, int]]) -> list[ParseIssue]:
@@ -186,14 +163,14 @@ def _prose_issues(reply: str, covered: list[tuple[int, int]]) -> list[ParseIssue
 
 def parse_actions(
     reply: str,
-    codec: ActionCodec | None = None,
+    codec: ActionCodec,
     max_actions: int | None = None,
     plan_skills: int | None = None,
 ) -> ParseResult:
     """Every valid 7-int action in ``reply``, in order, and a report of everything else;
-    ``plan_skills`` (the plan's length, when known) adds a warning for a different count."""
-    codec = codec or ActionCodec()
-    upper = codec.upper
+    ``codec`` gives each value's range (the library's or the env's codec), and ``plan_skills``
+    (the plan's length, when known) adds a warning for a different count."""
+    grammar = ActionGrammar.for_actions(codec.upper)
     reply = reply if isinstance(reply, str) else str(reply)
     refused = too_long(reply)
     if refused is not None:
@@ -206,7 +183,6 @@ def parse_actions(
         span = (m.start(), m.end())
         covered.append(span)
         text = m.group(0)
-        shown = _short(text)
         verb_start = _label_before(reply, m.start())
         if verb_start is not None:
             # ``Grasp[cup]``: a skill label, not an action list.
@@ -215,53 +191,18 @@ def parse_actions(
             issues.append(
                 ParseIssue(
                     kind="skill_label",
-                    message=f"skill label {_short(verb + text)!r} in the reply "
+                    message=f"skill label {shorten(verb + text)!r} in the reply "
                     "(the model should output actions only)",
                     span=(verb_start, m.end()),
                     text=verb + text,
                 )
             )
             continue
-        items = [x.strip() for x in m.group(1).split(",")]
-        if items == [""]:
-            items = []
-        if len(items) != 7:
-            issues.append(
-                ParseIssue(
-                    kind="wrong_arity",
-                    message=f"{shown} has {len(items)} value(s); an action has 7 "
-                    "[ix, iy, iz, iroll, ipitch, iyaw, gripper]",
-                    span=span,
-                    text=text,
-                )
-            )
-            continue
-        bad = [x for x in items if not _INT.fullmatch(x)]
-        if bad:
-            digit = non_ascii_digit(text, m.start())
-            issues.append(
-                ParseIssue(
-                    kind="not_integer",
-                    message=f"{shown}: {_short(', '.join(repr(b) for b in bad))} "
-                    "not an integer; every value must be an integer bin" + (f" ({digit})" if digit else ""),
-                    span=span,
-                    text=text,
-                )
-            )
-            continue
-        ints = [_to_int(x) for x in items]
-        out = [
-            f"{n}={_short(x) if v is None else v} (valid 0..{hi})"
-            for n, x, v, hi in zip(_NAMES, items, ints, upper, strict=True)
-            if v is None or not 0 <= v <= hi
-        ]
-        if out:
-            issues.append(
-                ParseIssue(kind="out_of_range", message=f"{shown}: {'; '.join(out)}", span=span, text=text)
-            )
-            continue
-        values = tuple(ints)
-        actions.append(values)  # type: ignore[arg-type]
+        read = grammar.read(text, quote=shorten(text), offset=m.start())
+        if isinstance(read, tuple):
+            actions.append(read)  # type: ignore[arg-type]
+        else:
+            issues.append(ParseIssue(kind=read.kind, message=read.message, span=span, text=text))
 
     # A '[' never closed: typically a reply cut off by the token limit.
     unmatched: list[int] = []
@@ -284,7 +225,7 @@ def parse_actions(
         issues.append(
             ParseIssue(
                 kind="no_list",
-                message="no [ix, iy, iz, iroll, ipitch, iyaw, gripper] list in the reply",
+                message=f"no {grammar.field_list()} list in the reply",
                 span=(0, len(reply)),
                 text=reply[:200],
             )

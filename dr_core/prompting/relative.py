@@ -23,15 +23,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dr_core.action_text import ActionGrammar
 from dr_core.actions import ActionCodec
 from dr_core.data.records import Demo, DiscreteAction
-from dr_core.prompting.parser import ParseIssue, ParseResult, non_ascii_digit, too_long
+from dr_core.prompting.parser import ParseIssue, ParseResult, too_long
 from dr_core.skills import SkillLabel
 from dr_core.skills.constraints import held_after
 from dr_core.skills.labels import as_label
 
 PREVIOUS = "previous"  # the reference of a held or missing anchor: the last action's position
-FIELDS = ("dx", "dy", "dz", "iroll", "ipitch", "iyaw", "gripper")
 
 
 @dataclass(frozen=True)
@@ -52,12 +52,6 @@ def anchor_of(skill: SkillLabel, held: str | None) -> str | None:
 
 def _voxel(codec: ActionCodec, position: Sequence[float]) -> np.ndarray:
     return codec.voxelize(np.asarray(position, dtype=float)[None])[0]
-
-
-def offset_bounds(codec: ActionCodec) -> tuple[tuple[int, int], ...]:
-    """Valid range of each of the 7 relative ints: +-(V-1) voxels, then the absolute bins."""
-    v = codec.voxels - 1
-    return ((-v, v),) * 3 + tuple((0, hi) for hi in codec.upper[3:])
 
 
 def demo_steps(demo: Demo, codec: ActionCodec) -> tuple[RelativeStep, ...]:
@@ -131,7 +125,7 @@ def step_line(skill: str, action: Sequence[int]) -> str:
 def longest_reply(plan: Sequence[SkillLabel | str], codec: ActionCodec) -> str:
     """The longest reply the relative grammar allows for ``plan``: every number at its widest.
     Its length in characters bounds the reply's tokens (a token is at least one character)."""
-    bounds = offset_bounds(codec)
+    bounds = ActionGrammar.for_steps(codec.upper).bounds
     widest = [lo for lo, _ in bounds[:3]] + [hi for _, hi in bounds[3:]]
     return "\n".join(step_line(str(s), widest) for s in plan)
 
@@ -196,10 +190,6 @@ def reply_lines(reply: str) -> Iterator[ReplyLine]:
         a = b + 1
 
 
-# A relative value: a sign and at most 9 ASCII digits (a larger one is no bin or offset).
-_VALUE = re.compile(r"[+-]?[0-9]{1,9}", re.ASCII)
-
-
 def parse_relative(reply: str, plan: Sequence[SkillLabel | str], codec: ActionCodec) -> ParseResult:
     """The relative actions of a ``Skill: [...]`` reply, one per plan skill in order, and a report
     of every line that is not one (the same issue kinds as :func:`~dr_core.prompting.parse_actions`,
@@ -208,7 +198,7 @@ def parse_relative(reply: str, plan: Sequence[SkillLabel | str], codec: ActionCo
     refused = too_long(reply)
     if refused is not None:
         return ParseResult(reply=reply, actions=(), issues=(refused,))
-    bounds = offset_bounds(codec)
+    grammar = ActionGrammar.for_steps(codec.upper)
     want = [str(s) for s in plan]
     actions: list[DiscreteAction] = []
     issues: list[ParseIssue] = []
@@ -236,48 +226,16 @@ def parse_relative(reply: str, plan: Sequence[SkillLabel | str], codec: ActionCo
                     text=text,
                 )
             )
-        items = [x.strip() for x in body[1:-1].split(",")] if body[1:-1].strip() else []
-        if len(items) != 7:
-            issues.append(
-                ParseIssue(
-                    kind="wrong_arity",
-                    message=f"{text[:60]!r} has {len(items)} value(s); an action has 7 [{', '.join(FIELDS)}]",
-                    span=span,
-                    text=text,
-                )
-            )
-            continue
-        if not all(_VALUE.fullmatch(x) for x in items):
-            digit = non_ascii_digit(body, line.end - len(body))
-            issues.append(
-                ParseIssue(
-                    kind="not_integer",
-                    message=f"{text[:60]!r}: every value must be an integer of at most 9 digits"
-                    + (f" ({digit})" if digit else ""),
-                    span=span,
-                    text=text,
-                )
-            )
-            continue
-        values = [int(x) for x in items]
-        bad = [
-            f"{n}={v} (valid {lo}..{hi})"
-            for n, v, (lo, hi) in zip(FIELDS, values, bounds, strict=True)
-            if not lo <= v <= hi
-        ]
-        if bad:
-            issues.append(
-                ParseIssue(
-                    kind="out_of_range", message=f"{text[:60]!r}: {'; '.join(bad)}", span=span, text=text
-                )
-            )
-            continue
-        actions.append(tuple(values))  # type: ignore[arg-type]
+        read = grammar.read(body, quote=repr(text[:60]), offset=line.end - len(body))
+        if isinstance(read, tuple):
+            actions.append(read)  # type: ignore[arg-type]
+        else:
+            issues.append(ParseIssue(kind=read.kind, message=read.message, span=span, text=text))
     if not actions and not issues:
         issues.append(
             ParseIssue(
                 kind="no_list",
-                message="no 'Skill: [dx, dy, dz, iroll, ipitch, iyaw, gripper]' line in the reply",
+                message=f"no 'Skill: {grammar.field_list()}' line in the reply",
                 span=(0, len(reply)),
                 text=reply[:200],
             )

@@ -894,9 +894,9 @@ def _ask(ws: Any, s: RetrievalSession, prompt: Prompt, what: str) -> tuple[str, 
         report = f"LLM error: {error}\n{report}"
     lower = None
     if prompt.style == "relative":  # signed offsets from each skill's reference
-        from dr_core.prompting.relative import offset_bounds
+        from dr_core.action_text import step_bounds
 
-        lower = [lo for lo, _ in offset_bounds(p.codec)]
+        lower = [lo for lo, _ in step_bounds(p.codec.upper)]
     return reply, report, parsed, heat_strip(completion, reply, p.codec.upper, lower)
 
 
@@ -915,7 +915,7 @@ def heat_strip(completion: Any, reply: str, upper: Any, lower: Any = None) -> di
     alternatives (each inside or outside the field's allowed range ``0..upper``) and, where
     the grammar ran locally, how many tokens it allowed at the integer's tokens and the
     probability mass the model put on them. ``note`` says why there is none."""
-    from dr_core.llm.constraints import ACTION_FIELDS
+    from dr_core.action_text import ACTION_FIELDS
     from dr_core.llm.logprobs import action_integers
 
     out: dict[str, Any] = {"reply": reply, "integers": [], "note": ""}
@@ -988,7 +988,7 @@ def run_whatif(
 
     Returns {"before", "after"} heat strips, the new parse report, and which action integers
     changed (``changed``: [action, field, before, after])."""
-    from dr_core.llm.constraints import ACTION_FIELDS
+    from dr_core.action_text import ACTION_FIELDS
     from dr_core.prompting.icl import PromptSection
 
     sel = sel or s.selection()

@@ -12,9 +12,13 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from dr_core.action_text import ActionGrammar
 from dr_core.exceptions import ActionError, DRError
+
+if TYPE_CHECKING:
+    from dr_core.actions import ActionCodec
 
 LOG_COLUMNS = ["time", "command", "sent", "parameters", "note"]
 PREVIEW_COLUMNS = ["#", "target (m)", "clipped", "rpy (deg)", "gripper", "speed (m/s)"]
@@ -30,9 +34,10 @@ def _no_constant(name: str) -> Any:
     raise ActionError(f"actions must be integers, got {name}; {_EXAMPLE}")
 
 
-def parse_actions_text(text: str) -> list[tuple[int, ...]]:
-    """``[[ix, iy, iz, ir, ip, iy, g], ...]`` typed or pasted by the user; anything else (NaN,
-    Infinity, null, floats, booleans, nesting) raises :class:`ActionError`."""
+def parse_actions_text(text: str, codec: ActionCodec) -> list[tuple[int, ...]]:
+    """``[[ix, iy, iz, ir, ip, iy, g], ...]`` typed or pasted by the user, every value within
+    ``codec``'s range (the workspace's codec); anything else (NaN, Infinity, null, floats,
+    booleans, nesting, a bin off the grid) raises :class:`ActionError`."""
     if not isinstance(text, str) or len(text) > MAX_ACTIONS_TEXT:
         raise ActionError(f"actions must be JSON text of at most {MAX_ACTIONS_TEXT} characters, {_EXAMPLE}")
     try:
@@ -44,7 +49,12 @@ def parse_actions_text(text: str) -> list[tuple[int, ...]]:
         )
     except (json.JSONDecodeError, RecursionError) as e:
         raise ActionError(f"actions must be a JSON list of 7-int lists, {_EXAMPLE}: {str(e)[:120]}") from None
-    if not isinstance(data, list) or not data or not all(isinstance(a, list) and len(a) == 7 for a in data):
+    grammar = ActionGrammar.for_actions(codec.upper)
+    if (
+        not isinstance(data, list)
+        or not data
+        or not all(isinstance(a, list) and len(a) == grammar.arity for a in data)
+    ):
         raise ActionError(f"actions must be a non-empty JSON list of 7-int lists, {_EXAMPLE}")
     for a in data:
         bad = [v for v in a if isinstance(v, bool) or not isinstance(v, int) or abs(v) > 10**9]
@@ -53,6 +63,10 @@ def parse_actions_text(text: str) -> list[tuple[int, ...]]:
                 f"every value of an action must be an integer bin, got {str(bad[0])[:40]} in "
                 f"{str(a)[:120]}; {_EXAMPLE}"
             )
+    for a in data:
+        problems = grammar.problems(a)
+        if problems:
+            raise ActionError(f"{problems[0].message}; valid: {codec.range_text()}")
     return [tuple(a) for a in data]
 
 
@@ -128,11 +142,13 @@ def event_log(s: RobotSession) -> str:
     return "\n".join(rows)
 
 
-def preview(s: RobotSession, codec: Any, actions_text: str) -> tuple[list[list[Any]], list[tuple[Any, Any]]]:
+def preview(
+    s: RobotSession, codec: ActionCodec, actions_text: str
+) -> tuple[list[list[Any]], list[tuple[Any, Any]]]:
     """The safety-checked moves (table rows) and their poses (for the 3D preview); sends nothing."""
     if s.robot is None:
         raise DRError("connect first (leave the IP empty for an offline dry run)")
-    targets = [codec.decode(a) for a in parse_actions_text(actions_text)]
+    targets = [codec.decode(a) for a in parse_actions_text(actions_text, codec)]
     s.planned = s.robot.plan(targets)
     rows = [
         [

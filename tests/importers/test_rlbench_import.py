@@ -65,7 +65,7 @@ def test_import_builds_demos_with_core_keyframes_and_codec_actions(rlbench_datas
     # The gripper changes state at the grasp and the release: both are keyframes.
     changes = [i for i in range(1, len(ep.gripper_open)) if ep.gripper_open[i] != ep.gripper_open[i - 1]]
     assert set(changes) <= set(expected)
-    codec = ActionCodec()
+    codec = ActionCodec.rlbench()
     for kf in demo.segments:
         pose = ep.gripper_poses[kf.frame]
         np.testing.assert_allclose(kf.gripper_pose.position, pose[:3])
@@ -211,4 +211,4 @@ def test_import_into_the_library_store_round_trips(rlbench_dataset, tmp_path):
     with LibraryStore.open(lib_dir) as store:
         assert len(store) == len(report.demos)
     with pytest.raises(LibraryError, match="codec bounds"):
-        save_to_library(report.demos[:1], lib_dir, RLBenchImportConfig(codec=ActionCodec(voxels=50)))
+        save_to_library(report.demos[:1], lib_dir, RLBenchImportConfig(codec=ActionCodec.rlbench(voxels=50)))

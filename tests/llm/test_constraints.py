@@ -20,13 +20,15 @@ from dr_core.llm import (
 )
 from dr_core.skills import SkillLabel
 
+UPPER = ActionCodec.rlbench().upper  # the paper's RLBench grid: positions 0..99, angles 0..71
+
 
 def _action_text(acts, sep=", "):
     return "[" + sep.join("[" + sep.join(map(str, a)) + "]" for a in acts) + "]"
 
 
 def test_action_regex_and_validate_agree_on_random_lists():
-    c = ActionListConstraint(max_actions=4)
+    c = ActionListConstraint(upper=UPPER, max_actions=4)
     rng = random.Random(0)
     for _ in range(200):
         acts = [[rng.randint(0, u) for u in c.upper] for _ in range(rng.randint(1, 4))]
@@ -37,7 +39,7 @@ def test_action_regex_and_validate_agree_on_random_lists():
 
 
 def test_action_ranges_come_from_the_codec():
-    c = ActionListConstraint(upper=ActionCodec(voxels=50, rot_step_deg=10).upper)
+    c = ActionListConstraint(upper=ActionCodec.rlbench(voxels=50, rot_step_deg=10).upper)
     assert c.upper == (49, 49, 49, 35, 35, 35, 1)
     assert not c.automaton().matches("[[50, 0, 0, 0, 0, 0, 0]]")
     assert c.automaton().matches("[[49, 0, 0, 35, 0, 0, 1]]")
@@ -57,26 +59,26 @@ def test_action_ranges_come_from_the_codec():
 )
 def test_action_validation_names_the_problem(reply, message):
     with pytest.raises(ConstraintViolation, match=re.escape(message)):
-        ActionListConstraint(max_actions=2).validate(reply)
+        ActionListConstraint(upper=UPPER, max_actions=2).validate(reply)
 
 
 def test_action_validation_leniency():
-    c = ActionListConstraint()
+    c = ActionListConstraint(upper=UPPER)
     assert c.validate("```json\n[[1, 2, 3, 4, 5, 6, 1]]\n```") == ((1, 2, 3, 4, 5, 6, 1),)
     assert c.validate("Actions: [[1, 2, 3, 4, 5, 6, 1]].") == ((1, 2, 3, 4, 5, 6, 1),)
     assert c.validate("[1, 2, 3, 4, 5, 6, 1]") == ((1, 2, 3, 4, 5, 6, 1),)
     with pytest.raises(ConstraintViolation):
-        ActionListConstraint(lenient=False).validate("Actions: [[1, 2, 3, 4, 5, 6, 1]]")
+        ActionListConstraint(upper=UPPER, lenient=False).validate("Actions: [[1, 2, 3, 4, 5, 6, 1]]")
 
 
 def test_feedback_says_what_is_valid():
-    fb = ActionListConstraint(max_actions=3).feedback("ix=100 is out of range 0..99")
+    fb = ActionListConstraint(upper=UPPER, max_actions=3).feedback("ix=100 is out of range 0..99")
     assert "ix=100 is out of range" in fb and "1 to 3 actions" in fb and "nothing else" in fb
 
 
 def test_constructor_errors_name_valid_values():
     with pytest.raises(LLMConfigError, match="min_actions <= max_actions"):
-        ActionListConstraint(max_actions=0)
+        ActionListConstraint(upper=UPPER, max_actions=0)
     with pytest.raises(LLMConfigError, match="7 non-negative ints"):
         ActionListConstraint(upper=(1, 2))
     with pytest.raises(LLMConfigError, match="at least one scene object"):
@@ -164,7 +166,7 @@ ENGINES = ["masks", "xgrammar"]
 @pytest.mark.parametrize("seed", range(5))
 def test_random_logits_still_give_valid_actions(seed, engine):
     tok = _tok()
-    c = ActionListConstraint(max_actions=3)
+    c = ActionListConstraint(upper=UPPER, max_actions=3)
     text = _decode_randomly(c, tok, seed, engine=engine)
     assert 1 <= len(c.validate(text)) <= 3, text
     assert c.automaton().matches(text)
@@ -200,7 +202,7 @@ def test_budget_aware_decoding_closes_the_list_in_time(budget):
     from dr_core.llm import GrammarLogitsProcessor
 
     tok = _tok()
-    c = ActionListConstraint(max_actions=5)
+    c = ActionListConstraint(upper=UPPER, max_actions=5)
     proc = GrammarLogitsProcessor(c, tok, [tok.eos_token_id], prompt_len=0, max_new_tokens=budget)
     g = torch.Generator().manual_seed(budget)
     ids = torch.zeros((1, 0), dtype=torch.long)
@@ -220,7 +222,7 @@ def test_a_budget_below_the_shortest_reply_is_refused_with_the_numbers():
     from dr_core.llm import GrammarLogitsProcessor
 
     tok = _tok()
-    c = SkillActionConstraint(["Reach[red_block]", "Grasp[red_block]"])
+    c = SkillActionConstraint(["Reach[red_block]", "Grasp[red_block]"], upper=UPPER)
     need = c.automaton().distance(c.automaton().start)
     with pytest.raises(LLMConfigError, match=f"at least {need:.0f}"):
         GrammarLogitsProcessor(c, tok, [tok.eos_token_id], prompt_len=0, max_new_tokens=int(need) - 1)
@@ -228,7 +230,7 @@ def test_a_budget_below_the_shortest_reply_is_refused_with_the_numbers():
 
 
 def test_distance_to_acceptance():
-    c = ActionListConstraint(max_actions=2)
+    c = ActionListConstraint(upper=UPPER, max_actions=2)
     a = c.automaton()
     assert a.distance(a.start) == len("[[0,0,0,0,0,0,0]]")
     s = a.walk(a.start, "[[1,2,3,4,5,6,1")
@@ -252,7 +254,7 @@ def test_two_object_labels_name_two_different_objects():
 
 def test_action_schema_accepts_exactly_the_valid_lists():
     jsonschema = pytest.importorskip("jsonschema")
-    c = ActionListConstraint(max_actions=2, upper=ActionCodec(voxels=50).upper)
+    c = ActionListConstraint(max_actions=2, upper=ActionCodec.rlbench(voxels=50).upper)
     schema = c.json_schema()
     jsonschema.Draft202012Validator.check_schema(schema)
     ok = [[[49, 0, 3, 71, 0, 36, 1]], [[0] * 7, [1, 2, 3, 4, 5, 6, 0]]]
@@ -293,7 +295,7 @@ def test_label_schema_and_its_json_reply():
 
 
 def test_complies_is_strict_where_validate_is_lenient():
-    c = ActionListConstraint(max_actions=2)
+    c = ActionListConstraint(upper=UPPER, max_actions=2)
     prose = "Sure! [[1, 2, 3, 4, 5, 6, 1]]"
     assert c.validate(prose) and not c.complies(prose)
     assert not c.complies("```json\n[[1, 2, 3, 4, 5, 6, 1]]\n```")
@@ -303,8 +305,10 @@ def test_complies_is_strict_where_validate_is_lenient():
 
 
 def test_equal_constraints_share_one_automaton():
-    a, b = ActionListConstraint(max_actions=3), ActionListConstraint(max_actions=3)
-    assert a.automaton() is b.automaton() and a.automaton() is not ActionListConstraint().automaton()
+    a, b = ActionListConstraint(upper=UPPER, max_actions=3), ActionListConstraint(upper=UPPER, max_actions=3)
+    assert (
+        a.automaton() is b.automaton() and a.automaton() is not ActionListConstraint(upper=UPPER).automaton()
+    )
 
 
 # -- choosing the local engine ---------------------------------------------------------------------
@@ -326,7 +330,7 @@ def test_grammar_engine_choice(monkeypatch):
     monkeypatch.setenv(GRAMMAR_ENGINE_ENV, "outlines")
     with pytest.raises(LLMConfigError, match="valid: masks, xgrammar"):
         grammar_engine()
-    tok, c = _tok(), ActionListConstraint()
+    tok, c = _tok(), ActionListConstraint(upper=UPPER)
     assert type(grammar_processor(c, tok, [tok.eos_token_id], 0, engine="masks")) is GrammarLogitsProcessor
     p = grammar_processor(c, tok, [tok.eos_token_id], 0, scores="numpy", engine="masks")
     assert type(p) is NumpyGrammarProcessor
@@ -365,7 +369,7 @@ def test_both_engines_drive_llama_cpp(llama_embedded, engine):
 
     loaded = llama_embedded.loaded()
     llm = loaded.llm
-    con = ActionListConstraint(max_actions=1)
+    con = ActionListConstraint(upper=UPPER, max_actions=1)
     tokens = llm.tokenize(b"Robot actions for: pick up the cube at [30, 60, 3].\nActions: ", add_bos=True)
     with loaded.lock:
         llm.reset()
@@ -386,5 +390,5 @@ def test_the_transformers_backend_takes_the_engine_from_the_environment(tiny_lla
     monkeypatch.setenv(GRAMMAR_ENGINE_ENV, "xgrammar")
     c = make_llm(f"transformers:{tiny_llama_dir}", device="cpu", prefix_cache=False)
     r = c.complete(system_user("sys", "act"), GenerationSettings(max_new_tokens=200, temperature=1.0, seed=3),
-                   ActionListConstraint(max_actions=2))  # fmt: skip
+                   ActionListConstraint(upper=UPPER, max_actions=2))  # fmt: skip
     assert r.attempts == 1 and 1 <= len(r.value) <= 2

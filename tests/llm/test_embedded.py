@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from dr_core.actions import ActionCodec
 from dr_core.llm import ActionListConstraint, GenerationSettings, SkillPlanConstraint, system_user
 from dr_core.llm.embedded import EMBEDDED_MODEL_NAME, smollm2_gguf_path
+
+UPPER = ActionCodec.rlbench().upper  # the paper's RLBench grid: positions 0..99, angles 0..71
 
 SYSTEM = (
     "You are a Franka Panda robot with a parallel gripper. Demonstrations are given as "
@@ -23,7 +26,7 @@ def test_gguf_is_found_in_the_wheel_without_importing_it():
 
 
 def test_constrained_reply_is_a_valid_action_list_and_prefix_is_reused(embedded_llm):
-    con = ActionListConstraint(max_actions=2)
+    con = ActionListConstraint(upper=UPPER, max_actions=2)
     a = embedded_llm.complete(
         system_user(SYSTEM, "[pick up the blue cube, {blue_cube: [30, 60, 3]}] >"), GREEDY, con
     )

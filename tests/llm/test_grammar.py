@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dr_core.actions import ActionCodec
 from dr_core.llm.grammar import (
     Automaton,
     Rep,
@@ -21,6 +22,8 @@ from dr_core.llm.grammar import (
     to_json_pattern,
     to_regex,
 )
+
+UPPER = ActionCodec.rlbench().upper  # the paper's RLBench grid: positions 0..99, angles 0..71
 
 
 @given(hi=st.integers(0, 1500), v=st.integers(0, 3000))
@@ -105,5 +108,8 @@ def test_llama_cpp_compiles_the_gbnf():
     llama_cpp = pytest.importorskip("llama_cpp")
     from dr_core.llm import ActionListConstraint, SkillPlanConstraint
 
-    for c in (ActionListConstraint(), SkillPlanConstraint(objects=["red_block", "plate", "drawer-2"])):
+    for c in (
+        ActionListConstraint(upper=UPPER),
+        SkillPlanConstraint(objects=["red_block", "plate", "drawer-2"]),
+    ):
         assert llama_cpp.LlamaGrammar.from_string(c.gbnf, verbose=False) is not None

@@ -7,6 +7,7 @@ from types import SimpleNamespace
 
 import pytest
 
+from dr_core.actions import ActionCodec
 from dr_core.llm import (
     ActionListConstraint,
     GenerationSettings,
@@ -16,6 +17,8 @@ from dr_core.llm import (
     system_user,
 )
 from dr_core.llm.llama_cpp_local import LlamaCppClient, PrefixStateCache, common_prefix
+
+UPPER = ActionCodec.rlbench().upper  # the paper's RLBench grid: positions 0..99, angles 0..71
 
 SYSTEM = (
     "You are a Franka Panda robot with a parallel gripper. Demonstrations are given as "
@@ -27,7 +30,7 @@ GREEDY = GenerationSettings(max_new_tokens=64, temperature=0.0)
 
 
 def test_constrained_reply_is_valid_and_enforced_by_token_masks(llama_embedded):
-    con = ActionListConstraint(max_actions=2)
+    con = ActionListConstraint(upper=UPPER, max_actions=2)
     c = llama_embedded.complete(
         system_user(SYSTEM, "[pick up the blue cube, {blue_cube: [30, 60, 3]}] >"), GREEDY, con
     )
@@ -53,7 +56,7 @@ def test_plan_grammar_with_object_pairs_is_enforced(llama_embedded):
 def test_shared_prefixes_come_from_the_live_cache_and_from_saved_states(llama_embedded):
     a = system_user(SYSTEM, "[pick up the blue cube, {blue_cube: [30, 60, 3]}] >")
     b = system_user(SYSTEM, "[pick up the green cube, {green_cube: [70, 20, 3]}] >")
-    con = ActionListConstraint(max_actions=2)
+    con = ActionListConstraint(upper=UPPER, max_actions=2)
     ids = llama_embedded.prompt_tokens(a)
     first = llama_embedded.complete(a, GREEDY, con)
     second = llama_embedded.complete(b, GREEDY, con)
@@ -69,7 +72,7 @@ def test_replies_say_how_much_of_their_time_was_prefill(llama_embedded):
     """Both decoding loops time the prompt's evaluation apart from the reply's: the fast greedy
     one and llama-cpp-python's own (sampling)."""
     msgs = system_user(SYSTEM, "[pick up the red cube, {red_cube: [40, 50, 3]}] >")
-    con = ActionListConstraint(max_actions=2)
+    con = ActionListConstraint(upper=UPPER, max_actions=2)
     sampled = GenerationSettings(max_new_tokens=64, temperature=0.7, seed=3)
     for settings in (GREEDY, sampled):
         c = llama_embedded.complete(msgs, settings, con)
@@ -134,7 +137,7 @@ def test_decoding_reports_its_token_count_as_it_goes(llama_embedded, path):
             c = llama_embedded.complete(
                 system_user(SYSTEM, "[pick up the blue cube, {blue_cube: [30, 60, 3]}] >"),
                 GREEDY,
-                ActionListConstraint(max_actions=2),
+                ActionListConstraint(upper=UPPER, max_actions=2),
             )
         else:
             c = llama_embedded.complete(

@@ -123,7 +123,7 @@ def client(url: str, **kw) -> OpenAICompatClient:
 
 
 def action_constraint(max_actions: int = 2) -> ActionListConstraint:
-    return ActionListConstraint(max_actions=max_actions, upper=ActionCodec().upper)
+    return ActionListConstraint(max_actions=max_actions, upper=ActionCodec.rlbench().upper)
 
 
 def test_auto_settles_on_the_grammar_and_every_reply_is_valid_first_time(server):
@@ -133,7 +133,7 @@ def test_auto_settles_on_the_grammar_and_every_reply_is_valid_first_time(server)
         c = cl.complete(system_user(SYSTEM, q), GREEDY, con)
         assert (c.guided, c.attempts, c.errors) == ("grammar", 1, ()), c.text
         assert con.complies(c.text) and 1 <= len(c.value) <= 2
-        parsed = parse_actions(c.text, ActionCodec(), 2)  # what the ICL predictor reads
+        parsed = parse_actions(c.text, ActionCodec.rlbench(), 2)  # what the ICL predictor reads
         assert parsed.ok and parsed.actions == c.value and not parsed.issues
     # Found on the first request: the standard response format was refused, the grammar honoured.
     assert [m for m, _ in cl.probes] == ["json_schema"] and "HTTP 500" in cl.probes[0][1]
@@ -155,7 +155,7 @@ def test_the_json_schema_form_is_honoured_too(server):
     c = cl.complete(system_user(SYSTEM, ACTION_QUERIES[0]), GREEDY, con)
     assert (c.guided, c.attempts) == ("json_object", 1), c.text
     data = json.loads(c.text)  # JSON text, and still what the action parser reads
-    assert tuple(map(tuple, data)) == c.value == parse_actions(c.text, ActionCodec(), 1).actions
+    assert tuple(map(tuple, data)) == c.value == parse_actions(c.text, ActionCodec.rlbench(), 1).actions
     plan = SkillPlanConstraint(objects=OBJECTS, max_steps=4)
     c = cl.complete(
         system_user(PLAN_SYSTEM, PLAN_QUERIES[0]),

@@ -51,7 +51,7 @@ def check_local(c: Completion, con: ActionListConstraint, k: int) -> None:
 
 
 def test_llama_cpp_gives_raw_top_alternatives_and_the_grammar_verdict(llama_embedded):
-    con = ActionListConstraint(max_actions=1)
+    con = ActionListConstraint(upper=UPPER, max_actions=1)
     s = GenerationSettings(max_new_tokens=40, temperature=0.0, top_logprobs=5)
     c = llama_embedded.complete(system_user(SYSTEM, QUERY), s, con)
     check_local(c, con, 5)
@@ -70,7 +70,7 @@ def test_transformers_gives_them_too_constrained_and_free(tiny_llama_dir):
     from dr_core.llm import make_llm
 
     client = make_llm(f"transformers:{tiny_llama_dir}", device="cpu", prefix_cache=False)
-    con = ActionListConstraint(max_actions=1)
+    con = ActionListConstraint(upper=UPPER, max_actions=1)
     c = client.complete(
         system_user("sys", "act"), GenerationSettings(max_new_tokens=60, temperature=0.0, top_logprobs=3), con
     )
@@ -106,7 +106,7 @@ def test_openai_logprobs_are_read_and_a_refusal_is_not_a_failure(stub, chat_repl
     body["choices"][0]["logprobs"] = _content(toks)
     srv = stub([{"body": body}])
     cl = OpenAICompatClient(base_url=srv.url, model="m", guided="off")
-    con = ActionListConstraint(max_actions=1)
+    con = ActionListConstraint(upper=UPPER, max_actions=1)
     c = cl.complete(system_user("s", "u"), GenerationSettings(top_logprobs=2), con)
     sent = srv.requests[-1]["body"]
     assert sent["logprobs"] is True and sent["top_logprobs"] == 2
@@ -174,7 +174,7 @@ class _Scripted(BaseClient):
 
 
 def test_logprobs_survive_the_worker_pipe_record_replay_and_the_memo(tmp_path):
-    con = ActionListConstraint(max_actions=1)
+    con = ActionListConstraint(upper=UPPER, max_actions=1)
     msgs = system_user("s", "u")
     c = LogprobsClient(_Scripted(), 2).complete(msgs, GenerationSettings(temperature=0.0), con)
     assert c.logprobs and c.logprobs[0].top[1].token == "x"

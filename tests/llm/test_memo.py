@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from dr_core.actions import ActionCodec
 from dr_core.llm import (
     ActionListConstraint,
     Completion,
@@ -12,6 +13,8 @@ from dr_core.llm import (
     system_user,
 )
 from dr_core.llm.memo import MemoClient
+
+UPPER = ActionCodec.rlbench().upper  # the paper's RLBench grid: positions 0..99, angles 0..71
 
 
 class Counting:
@@ -46,7 +49,8 @@ def test_a_greedy_request_under_another_seed_is_answered_once():
     assert b.text == a.text and b.replayed and b.latency_s == 0.0 and not a.replayed
     assert (a.prefill_s, b.prefill_s) == (0.6, 0.0)  # a memo hit costs no prefill either
     memo.complete(system_user("sys", "other"), GenerationSettings(temperature=0.0))
-    memo.complete(MSGS, GenerationSettings(temperature=0.0), ActionListConstraint())  # another grammar
+    another_grammar = ActionListConstraint(upper=UPPER)
+    memo.complete(MSGS, GenerationSettings(temperature=0.0), another_grammar)
     assert inner.calls == 3
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dr_core.actions import ActionCodec
 from dr_core.llm import (
     ActionListConstraint,
     ChatMessage,
@@ -32,6 +33,8 @@ from dr_core.llm.openai_compat import (
     detected_mode,
     guided_fields,
 )
+
+UPPER = ActionCodec.rlbench().upper  # the paper's RLBench grid: positions 0..99, angles 0..71
 
 RECORDED = Path(__file__).resolve().parents[1] / "fixtures" / "recorded"
 REC = json.loads((RECORDED / "openai_replies.json").read_text(encoding="utf-8"))
@@ -65,7 +68,7 @@ def test_reply_fields_and_request_body(stub):
 
 def test_constrained_request_sends_a_json_schema_response_format_first(stub):
     s = stub([{"body": REC["actions_ok"]}])
-    con = ActionListConstraint(max_actions=10)
+    con = ActionListConstraint(upper=UPPER, max_actions=10)
     c = client(s.url).complete(MSGS, None, con)
     assert c.value == ((52, 41, 12, 36, 18, 36, 1), (52, 41, 5, 36, 18, 36, 0))
     assert c.guided == "json_schema"
@@ -84,7 +87,7 @@ def test_auto_guided_falls_back_when_the_server_rejects_the_field(stub):
         ]
     )
     cl = client(s.url)
-    con = ActionListConstraint()
+    con = ActionListConstraint(upper=UPPER)
     c = cl.complete(MSGS, None, con)
     assert c.guided == "grammar" and c.value
     assert s.requests[1]["body"]["grammar"] == con.gbnf and "response_format" not in s.requests[1]["body"]
@@ -95,7 +98,7 @@ def test_auto_guided_falls_back_when_the_server_rejects_the_field(stub):
 
 def test_guided_off_validates_and_retries_with_the_error_fed_back(stub):
     s = stub([{"body": REC["actions_out_of_range"]}, {"body": REC["actions_prose"]}])
-    c = client(s.url, guided="off").complete(MSGS, None, ActionListConstraint())
+    c = client(s.url, guided="off").complete(MSGS, None, ActionListConstraint(upper=UPPER))
     assert c.value == ((52, 41, 12, 36, 18, 36, 1),)
     assert c.attempts == 2 and "ix=152 is out of range 0..99" in c.errors[0]
     retry = s.requests[1]["body"]["messages"]
@@ -107,7 +110,7 @@ def test_guided_off_validates_and_retries_with_the_error_fed_back(stub):
 def test_retries_are_bounded(stub):
     s = stub([{"body": REC["actions_out_of_range"]}])
     with pytest.raises(ConstraintFailedError, match="in 2 attempt") as ei:
-        client(s.url, guided="off", max_attempts=2).complete(MSGS, None, ActionListConstraint())
+        client(s.url, guided="off", max_attempts=2).complete(MSGS, None, ActionListConstraint(upper=UPPER))
     assert len(s.requests) == 2 and len(ei.value.attempts) == 2
     assert ei.value.attempts[0][0] == "[[152, 41, 12, 36, 18, 36, 1]]"
 
@@ -235,7 +238,7 @@ def test_auto_finds_the_form_each_server_enforces(structured, server, kind):
     honours, rejects, mode, n_requests = SERVERS[server]
     if kind == "actions":
         con, json_reply, plain_reply, value = (
-            ActionListConstraint(max_actions=4),
+            ActionListConstraint(upper=UPPER, max_actions=4),
             ACTIONS_JSON,
             ACTIONS_PLAIN,
             ACTIONS,
@@ -258,12 +261,12 @@ def test_auto_finds_the_form_each_server_enforces(structured, server, kind):
 def test_a_server_that_enforces_nothing_ends_on_validate_and_retry(structured):
     s = structured(honours=set(), json_reply="", plain_reply="", free_reply="Sure! " + ACTIONS_PLAIN)
     cl = client(s.url)
-    c = cl.complete(MSGS, None, ActionListConstraint())
+    c = cl.complete(MSGS, None, ActionListConstraint(upper=UPPER))
     assert c.guided is None and c.value == ACTIONS  # the lenient parser still reads it
     assert s.modes == ["json_schema", "grammar", "json_object", "structured_outputs", "guided_regex", "off"]
     assert all(outcome.startswith("ignored") for _, outcome in cl.probes)
     assert detected_mode(s.url, cl.model, "action_list") == "off"
-    client(s.url).complete(MSGS, None, ActionListConstraint())
+    client(s.url).complete(MSGS, None, ActionListConstraint(upper=UPPER))
     assert s.modes[-1] == "off" and len(s.modes) == 7
 
 
@@ -271,7 +274,7 @@ def test_a_reply_cut_off_by_the_token_limit_still_shows_the_form_is_honoured(stu
     cut = chat_reply("[[52, 41, 12, 36, 18")
     cut["choices"][0]["finish_reason"] = "length"
     s = stub([{"body": cut}, {"body": chat_reply(ACTIONS_PLAIN)}])
-    c = client(s.url).complete(MSGS, None, ActionListConstraint())
+    c = client(s.url).complete(MSGS, None, ActionListConstraint(upper=UPPER))
     # The start of a valid reply: json_schema was honoured, kept, and the retry used it again.
     assert c.guided == "json_schema" and c.attempts == 2 and c.value == ACTIONS
     assert [r["body"]["response_format"]["type"] for r in s.requests] == ["json_schema", "json_schema"]
@@ -279,7 +282,7 @@ def test_a_reply_cut_off_by_the_token_limit_still_shows_the_form_is_honoured(stu
 
 def test_prose_around_a_list_does_not_count_as_honoured(stub, chat_reply):
     s = stub([{"body": chat_reply("Sure! " + ACTIONS_PLAIN)}, {"body": chat_reply(ACTIONS_PLAIN)}])
-    c = client(s.url).complete(MSGS, None, ActionListConstraint())
+    c = client(s.url).complete(MSGS, None, ActionListConstraint(upper=UPPER))
     assert c.guided == "grammar" and len(s.requests) == 2
 
 
@@ -310,5 +313,7 @@ def test_a_probe_refused_with_http_500_is_not_retried(structured):
     # llama-cpp-python's server answers its request validation errors with HTTP 500.
     s = structured(honours={"grammar"}, rejects={"json_schema"}, reject_status=500,
                    json_reply="", plain_reply=ACTIONS_PLAIN)  # fmt: skip
-    c = client(s.url, http_retries=2, retry_backoff_s=5.0).complete(MSGS, None, ActionListConstraint())
+    c = client(s.url, http_retries=2, retry_backoff_s=5.0).complete(
+        MSGS, None, ActionListConstraint(upper=UPPER)
+    )
     assert c.guided == "grammar" and s.modes == ["json_schema", "grammar"]

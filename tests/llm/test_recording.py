@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from dr_core.actions import ActionCodec
 from dr_core.llm import (
     ActionListConstraint,
     BaseClient,
@@ -19,6 +20,8 @@ from dr_core.llm import (
     request_key,
     system_user,
 )
+
+UPPER = ActionCodec.rlbench().upper  # the paper's RLBench grid: positions 0..99, angles 0..71
 
 
 class Scripted(BaseClient):
@@ -48,10 +51,10 @@ def test_record_then_replay_without_calling_the_model(tmp_path):
     path = tmp_path / "replies.jsonl"
     inner = Scripted([OK])
     rec = RecordingClient(inner, path, mode="auto")
-    first = rec.complete(MSGS, None, ActionListConstraint())
+    first = rec.complete(MSGS, None, ActionListConstraint(upper=UPPER))
     assert inner.calls == 1 and not first.replayed
     again = RecordingClient(Scripted(["never used"]), path, mode="replay").complete(
-        MSGS, None, ActionListConstraint()
+        MSGS, None, ActionListConstraint(upper=UPPER)
     )
     assert again.replayed and again.text == OK and again.value == ((1, 2, 3, 4, 5, 6, 1),)
     line = json.loads(path.read_text().splitlines()[0])
@@ -73,18 +76,22 @@ def test_key_covers_model_messages_settings_and_grammar():
     assert k != request_key(**{**base, "model": "m2"})
     assert k != request_key(**{**base, "messages": system_user("sys", "other")})
     assert k != request_key(**{**base, "settings": GenerationSettings(temperature=0.0)})
-    assert k != request_key(**{**base, "constraint": ActionListConstraint()})
-    assert request_key(**{**base, "constraint": ActionListConstraint(max_actions=3)}) != request_key(
-        **{**base, "constraint": ActionListConstraint(max_actions=4)}
-    )
+    assert k != request_key(**{**base, "constraint": ActionListConstraint(upper=UPPER)})
+    assert request_key(
+        **{**base, "constraint": ActionListConstraint(upper=UPPER, max_actions=3)}
+    ) != request_key(**{**base, "constraint": ActionListConstraint(upper=UPPER, max_actions=4)})
 
 
 def test_failures_are_recorded_and_replayed(tmp_path):
     path = tmp_path / "r.jsonl"
     with pytest.raises(ConstraintFailedError):
-        RecordingClient(Scripted(["nope"], max_attempts=2), path).complete(MSGS, None, ActionListConstraint())
+        RecordingClient(Scripted(["nope"], max_attempts=2), path).complete(
+            MSGS, None, ActionListConstraint(upper=UPPER)
+        )
     with pytest.raises(ConstraintFailedError, match="in 2 attempt") as ei:
-        RecordingClient(Scripted([OK]), path, mode="replay").complete(MSGS, None, ActionListConstraint())
+        RecordingClient(Scripted([OK]), path, mode="replay").complete(
+            MSGS, None, ActionListConstraint(upper=UPPER)
+        )
     assert [a[0] for a in ei.value.attempts] == ["nope", "nope"]
 
 

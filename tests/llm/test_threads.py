@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dr_core.actions import ActionCodec
 from dr_core.llm import ActionListConstraint, GenerationSettings, LLMConfigError, make_llm, system_user
 from dr_core.llm.threads import (
     OPENMP_ENV,
@@ -25,6 +26,8 @@ from dr_core.llm.threads import (
     decide_threads,
     waits_passively,
 )
+
+UPPER = ActionCodec.rlbench().upper  # the paper's RLBench grid: positions 0..99, angles 0..71
 
 ROOT = Path(__file__).resolve().parents[2]
 PASSIVE = {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "0"}
@@ -252,7 +255,7 @@ def test_per_request_thread_choice_gives_the_same_greedy_replies(llama_embedded,
     auto = EmbeddedLlamaCpp(prefix_cache=False)
     auto.core_load = ScriptedLoad([float(cores), 0.0, float(cores), 0.0])
     greedy = GenerationSettings(max_new_tokens=32, temperature=0.0)
-    actions = ActionListConstraint()
+    actions = ActionListConstraint(upper=UPPER)
     requests = [
         ("[pick up the blue cube, {blue_cube: [30, 60, 3]}] >", None),
         ("[pick up the green cube, {green_cube: [41, 22, 3]}] >", actions),

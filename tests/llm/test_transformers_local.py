@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 
+from dr_core.actions import ActionCodec
 from dr_core.llm import (
     ActionListConstraint,
     BackendUnavailableError,
@@ -15,6 +16,8 @@ from dr_core.llm import (
     make_llm,
     system_user,
 )
+
+UPPER = ActionCodec.rlbench().upper  # the paper's RLBench grid: positions 0..99, angles 0..71
 
 pytest.importorskip("torch")
 pytest.importorskip("transformers")
@@ -35,7 +38,7 @@ def test_constrained_sampling_is_always_valid(tiny_llama_dir, seed):
     # A random model samples anything; the logits processor keeps it in the grammar.
     c = make_llm(f"transformers:{tiny_llama_dir}", device="cpu", prefix_cache=False)
     s = GenerationSettings(max_new_tokens=200, temperature=1.0, seed=seed)
-    r = c.complete(system_user("sys", "act"), s, ActionListConstraint(max_actions=2))
+    r = c.complete(system_user("sys", "act"), s, ActionListConstraint(upper=UPPER, max_actions=2))
     assert r.guided == "logits" and r.attempts == 1
     assert 1 <= len(r.value) <= 2
     plan = c.complete(

@@ -12,6 +12,7 @@ import time
 
 import pytest
 
+from dr_core.actions import ActionCodec
 from dr_core.llm import ActionListConstraint, GenerationSettings, LLMSpec, make_llm, system_user
 from dr_core.llm.exceptions import (
     ConstraintFailedError,
@@ -21,6 +22,8 @@ from dr_core.llm.exceptions import (
     LLMWorkerCrashedError,
 )
 from dr_core.llm.worker import WorkerLLM, describe_exit
+
+UPPER = ActionCodec.rlbench().upper  # the paper's RLBench grid: positions 0..99, angles 0..71
 
 SYSTEM = (
     "You are a Franka Panda robot with a parallel gripper. Demonstrations are given as "
@@ -67,7 +70,7 @@ def test_replies_and_token_counts_come_from_the_worker(worker):
     c = worker.complete(
         system_user(SYSTEM, QUERY),
         GenerationSettings(max_new_tokens=64, temperature=0.0),
-        ActionListConstraint(max_actions=2),
+        ActionListConstraint(upper=UPPER, max_actions=2),
     )
     assert c.guided == "logits" and 1 <= len(c.value) <= 2
     assert all(len(a) == 7 for a in c.value)
@@ -87,7 +90,7 @@ def test_a_worker_killed_mid_request_fails_that_request_and_the_next_one_works(w
     c = worker.complete(
         system_user(SYSTEM, QUERY),
         GenerationSettings(max_new_tokens=64, temperature=0.0),
-        ActionListConstraint(max_actions=2),
+        ActionListConstraint(upper=UPPER, max_actions=2),
     )
     assert len(c.value) >= 1 and worker.pid != first_pid and worker.crashes == 0
 

@@ -3,10 +3,13 @@ their labels; compound instructions are planned clause by clause."""
 
 from __future__ import annotations
 
+from dr_core.actions import ActionCodec
 from dr_core.llm import BaseClient, Completion
 from dr_core.planning import PlanExampleIndex, PlanningAgent, SceneState
 from dr_core.planning.agent import mention_order
 from dr_core.planning.clauses import split_clauses
+
+CODEC = ActionCodec.rlbench()  # the paper's RLBench grid: the scenes' positions are voxelised on it
 
 VERBS = {"open", "put", "push", "pick", "close", "stack"}
 
@@ -79,7 +82,9 @@ def test_index_keeps_only_fully_labelled_demos_and_ranks_by_instruction_and_scen
 
 def test_the_planner_shows_the_nearest_demos_as_chat_turns_with_their_labels(make_demo):
     llm = Echo()
-    agent = PlanningAgent(llm, examples=PlanExampleIndex.from_demos(_demos(make_demo)), num_examples=2)
+    agent = PlanningAgent(
+        llm, examples=PlanExampleIndex.from_demos(_demos(make_demo)), num_examples=2, codec=CODEC
+    )
     scene = SceneState(
         objects={"blue_button": (0.1, 0, 0.8), "green_button": (0.2, 0, 0.8)}, gripper_open=True
     )
@@ -125,7 +130,7 @@ def test_compound_instructions_are_cut_into_clauses():
 
 def test_each_clause_is_planned_with_its_own_examples_and_the_plans_joined(make_demo):
     llm = Echo()
-    agent = PlanningAgent(llm, examples=PlanExampleIndex.from_demos(_demos(make_demo)))
+    agent = PlanningAgent(llm, examples=PlanExampleIndex.from_demos(_demos(make_demo)), codec=CODEC)
     scene = SceneState(
         objects={"red_button": (0.1, 0, 0.8), "green_button": (0.2, 0, 0.8)}, gripper_open=True
     )

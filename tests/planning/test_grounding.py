@@ -6,10 +6,13 @@ import re
 
 import pytest
 
+from dr_core.actions import ActionCodec
 from dr_core.llm import BaseClient, Completion, ConstraintViolation, SkillPlanConstraint
 from dr_core.planning import GraspRule, PlanningAgent, SceneState
 from dr_core.planning.grounding import ground_plan, named_objects
 from dr_core.skills import SkillLabel, parse_plan
+
+CODEC = ActionCodec.rlbench()  # the paper's RLBench grid: the scenes' positions are voxelised on it
 
 
 def plan(text: str) -> list[SkillLabel]:
@@ -134,11 +137,13 @@ def test_the_agent_grounds_its_plan_and_records_what_it_changed():
     )
     reply = "Reach[green_block], Grasp[green_block], Move[green_block, plate], Release[green_block]"
     rule = GraspRule(("green_block", "plate", "red_block"), ("green_block", "red_block"))
-    agent = PlanningAgent(Scripted([reply]), grasp_rule=rule)
+    agent = PlanningAgent(Scripted([reply]), grasp_rule=rule, codec=CODEC)
     p = agent.plan("put the red block on the plate", scene)
     assert p.text == "Reach[red_block], Grasp[red_block], Move[red_block, plate], Release[red_block]"
     assert p.grounding and p.summary()["grounding"] == list(p.grounding)
-    raw = PlanningAgent(Scripted([reply]), ground=False).plan("put the red block on the plate", scene)
+    raw = PlanningAgent(Scripted([reply]), ground=False, codec=CODEC).plan(
+        "put the red block on the plate", scene
+    )
     assert raw.text == reply and raw.grounding == ()
     # The grammar the client receives forbids grasping what the registry says cannot move,
     # but only in the registry's own scene (the same task name on RLBench has other objects).

@@ -8,7 +8,7 @@ from dr_core.actions import ActionCodec
 from dr_core.data.records import Demo, Keyframe, ObjectState, Pose
 
 DOWN = (0.0, 1.0, 0.0, 0.0)  # gripper pointing down
-CODEC = ActionCodec()
+CODEC = ActionCodec.rlbench()
 
 
 def pick_place(demo_id: str, block, bin_, task="put_block_in_bin") -> Demo:

@@ -117,7 +117,7 @@ def test_relative_style_places_the_offsets_in_the_query_scene(library, query_obs
     p = ICLPredictor(library, llm, FixedPlanner(PLAN), ICLConfig(prompt_style="relative"))
     d = p.predict(query(query_obs))
     assert d.ok, d.trace.error
-    codec = ActionCodec()
+    codec = ActionCodec.rlbench()
     block = codec.voxelize([[0.2, -0.1, 0.8]])[0]
     plate = codec.voxelize([[0.0, 0.3, 0.8]])[0]
     assert d.actions[0][:3] == tuple(int(v) for v in block + [0, 0, 5])

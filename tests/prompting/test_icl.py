@@ -8,7 +8,7 @@ from dr_core.actions import ActionCodec
 from dr_core.data.records import ObjectState, Pose
 from dr_core.prompting import PromptError, PromptExample, PromptQuery, build_prompt, observation_text
 
-CODEC = ActionCodec()
+CODEC = ActionCodec.rlbench()
 
 
 def test_observation_text_is_voxels_sorted_by_name():

@@ -14,7 +14,7 @@ from dr_core.llm.exceptions import ConstraintViolation, LLMConfigError
 from dr_core.prompting import PromptExample, PromptQuery, build_prompt
 from dr_core.prompting.relative import PREVIOUS, absolute_actions, demo_steps, parse_relative, reply_lines
 
-CODEC = ActionCodec()
+CODEC = ActionCodec.rlbench()
 PLAN = ("Reach[red_block]", "Grasp[red_block]", "Move[red_block, bin]", "Release[red_block]")
 
 
@@ -86,7 +86,7 @@ def test_relative_prompt_needs_a_plan(pick_place_demo):
 
 
 def test_grammar_spells_the_skills_and_allows_signed_offsets():
-    c = SkillActionConstraint(PLAN[:2])
+    c = SkillActionConstraint(PLAN[:2], upper=CODEC.upper)
     reply = "Reach[red_block]: [0, -3, 12, 0, 36, 18, 1]\nGrasp[red_block]: [0, 0, 1, 0, 36, 18, 0]"
     assert c.complies(reply)
     assert c.validate(reply) == ((0, -3, 12, 0, 36, 18, 1), (0, 0, 1, 0, 36, 18, 0))
@@ -100,7 +100,7 @@ def test_grammar_spells_the_skills_and_allows_signed_offsets():
     with pytest.raises(ConstraintViolation, match="dz=150 is out of range -99..99"):
         c.validate("Reach[red_block]: [0, 0, 150, 0, 36, 18, 1]\nGrasp[red_block]: [0, 0, 1, 0, 36, 18, 0]")
     with pytest.raises(LLMConfigError, match="at least one plan skill"):
-        SkillActionConstraint([])
+        SkillActionConstraint([], upper=CODEC.upper)
 
 
 def test_parser_reports_each_bad_line():

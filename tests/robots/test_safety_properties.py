@@ -11,7 +11,7 @@ from dr_core.actions import ActionCodec
 from dr_core.robots import SafetyConfig, XArmConfig, XArmRobot
 from dr_core.robots.safety import clip_to_workspace
 
-CODEC = ActionCodec()  # RLBench bounds: much larger than the table box, so most targets clip
+CODEC = ActionCodec.rlbench()  # RLBench bounds: much larger than the table box, so most targets clip
 discrete_actions = st.tuples(*[st.integers(0, 99)] * 3, *[st.integers(0, 71)] * 3, st.integers(0, 1))
 coords = st.floats(-5.0, 5.0, allow_nan=False, allow_infinity=False)
 raw_poses = st.tuples(

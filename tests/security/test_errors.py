@@ -14,9 +14,11 @@ from dr_core.data.store import LibraryCorruptError, LibraryStore
 from dr_core.exceptions import ConfigError
 from dr_core.prompting import parse_actions
 
+CODEC = CodecConfig().make_codec()  # the config's codec: the paper's grid, positions 0..99
+
 
 def test_a_4301_digit_value_is_out_of_range_not_a_value_error():
-    r = parse_actions("[" + "9" * 4301 + ",0,0,0,0,0,0]")
+    r = parse_actions("[" + "9" * 4301 + ",0,0,0,0,0,0]", CODEC)
     assert [i.kind for i in r.issues] == ["out_of_range"] and "(valid 0..99)" in r.issues[0].message
     assert len(r.issues[0].message) < 300
 
@@ -32,8 +34,8 @@ def test_a_4301_digit_value_is_out_of_range_not_a_value_error():
 )
 def test_parsing_is_linear(reply):
     start = time.perf_counter()
-    parse_actions(reply)
-    parse_actions(reply * 4)
+    parse_actions(reply, CODEC)
+    parse_actions(reply * 4, CODEC)
     assert time.perf_counter() - start < 1.0  # 5.3 s for a 20 kB reply before
 
 

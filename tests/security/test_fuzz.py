@@ -28,6 +28,8 @@ from tests.rlbench_fixture import write_dataset
 from tests.security.conftest import make_library
 from tests.security.toml_mutations import mutated_toml
 
+CODEC = DRConfig().codec.make_codec()  # the config's codec
+
 FUZZ = settings(
     max_examples=150,
     deadline=None,
@@ -56,14 +58,14 @@ def only_dr_errors(fn, *args):
 @FUZZ
 @given(reply_text | st.text(max_size=200))
 def test_reply_parser(reply):
-    r = parse_actions(reply)
+    r = parse_actions(reply, CODEC)
     assert all(len(i.message) < 400 for i in r.issues)
 
 
 @FUZZ
 @given(reply_text)
 def test_robot_action_text(text):
-    only_dr_errors(parse_actions_text, text)
+    only_dr_errors(parse_actions_text, text, CODEC)
 
 
 def _near_config():

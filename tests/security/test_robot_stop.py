@@ -8,6 +8,7 @@ import threading
 
 import pytest
 
+from dr_core.actions import ActionCodec
 from dr_core.exceptions import ActionError
 from dr_core.robots import SafetyConfig, StoppedError, XArmConfig, XArmRobot
 from dr_core.workbench.robot import parse_actions_text
@@ -76,4 +77,4 @@ def test_racing_stops_never_follow_a_motion_command():
 )  # fmt: skip
 def test_non_integer_action_text_is_an_action_error(text):
     with pytest.raises(ActionError, match="e.g. \\[\\[50, 40, 30, 0, 36, 36, 1\\]\\]"):
-        parse_actions_text(text)
+        parse_actions_text(text, ActionCodec.rlbench())

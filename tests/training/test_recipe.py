@@ -64,7 +64,7 @@ def test_targets_use_the_librarys_grid_and_keep_their_heights(demos, codec):
         return {demo_steps(d, c)[0].action[2] for d in demos[::20]}
 
     assert max(first_heights(codec)) >= 5
-    assert first_heights(ActionCodec()) == {0}  # what the wrong grid gives
+    assert first_heights(ActionCodec.rlbench()) == {0}  # what the wrong grid gives
     with pytest.raises(TypeError):
         next(training_episodes(demos, TrainingRecipe()))  # the codec must be given
 
@@ -88,7 +88,7 @@ def test_a_library_with_unseen_task_demos_is_refused(demos):
     with pytest.raises(RecipeError, match="unseen task\\(s\\) close_fridge"):
         leave_one_task_out([*demos[:3], Fake("close_fridge")])
     with pytest.raises(RecipeError, match="unseen task"):
-        next(training_episodes([*demos[:3], Fake("close_fridge")], TrainingRecipe(), ActionCodec()))
+        next(training_episodes([*demos[:3], Fake("close_fridge")], TrainingRecipe(), ActionCodec.rlbench()))
 
 
 def test_bad_recipes_name_what_is_valid(demos):
@@ -97,4 +97,8 @@ def test_bad_recipes_name_what_is_valid(demos):
     with pytest.raises(RecipeError, match="unknown retrieval setting"):
         TrainingRecipe(retrieval={"k_dyn": 3})
     with pytest.raises(RecipeError, match="no labelled demos"):
-        next(training_episodes(demos, TrainingRecipe(validation_tasks=("close_fridge",)), ActionCodec()))
+        next(
+            training_episodes(
+                demos, TrainingRecipe(validation_tasks=("close_fridge",)), ActionCodec.rlbench()
+            )
+        )
