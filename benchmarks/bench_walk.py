@@ -87,10 +87,14 @@ class Tracer:
         if event == "return":
             if stack and stack[-1][0] == id(frame):
                 stack.pop()
-            return
-        stack.append((id(frame), mod))
+        else:
+            stack.append((id(frame), mod))
         if threading.current_thread() is threading.main_thread():
+            # Where a thread started now begins: the main thread's stack as it is, after
+            # returns too (else a thread would start inside a call that has finished).
             self._root = tuple(stack)
+        if event == "return":
+            return
         kind = self._seam(frame)
         if kind:
             self.seams.append(Seam(kind, tuple(stack)))
