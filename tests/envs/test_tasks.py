@@ -131,3 +131,22 @@ def test_bad_env_arguments_name_the_valid_values():
         make_env("open_drawer", image_size=(4, 4))
     with pytest.raises(EnvError, match="mujoco"):
         make_env("open_drawer", backend="coppeliasim")
+
+
+def test_task_declarations_are_checked_when_defined():
+    from dr_core.envs.mujoco.tasks.pick_place_framework import Item, PickPlace, platform_site
+
+    with pytest.raises(EnvError, match=r"goal \(1, 0, 0\) is out of range; items 0\.\.0, sites 0\.\.0"):
+
+        class _BadGoal(PickPlace):
+            items = (Item("cube", "box", (0.02, 0.02, 0.02), "red"),)
+            sites = (platform_site("pad", 0.05, 0.05, 0.01, "grey", radius=0.08, inner=(0.02, 0.02)),)
+            goals = ((1, 0, 0),)
+
+    from dr_core.envs.mujoco.tasks.base import Task
+
+    with pytest.raises(EnvError, match="takes them from dr_core.envs.agnostos"):
+
+        class _Restated(Task):
+            name = "close_jar"
+            split = "seen"

@@ -83,19 +83,20 @@ def plate() -> ObjectSpec:
     return ObjectSpec(name="plate", kind="plate", xml=xml)
 
 
-def bin_() -> ObjectSpec:
-    h, w, t = BIN_HALF, BIN_WALL_HEIGHT, 0.005
-    c = "0.45 0.3 0.2 1"
+def _tray(name: str, h: float, wall_h: float, rgba: str, t: float = 0.005) -> str:
+    """The geoms of an open square box of half-size ``h``: a floor and four walls."""
     walls = "".join(
-        f'<geom name="bin_wall{i}" type="box" size="{sx} {sy} {w / 2}" pos="{px} {py} {w / 2}" rgba="{c}"/>'
+        f'<geom name="{name}_wall{i}" type="box" size="{sx} {sy} {wall_h / 2}" pos="{px} {py} {wall_h / 2}" '
+        f'rgba="{rgba}"/>'
         for i, (sx, sy, px, py) in enumerate(
             [(t, h, h - t, 0), (t, h, -h + t, 0), (h, t, 0, h - t), (h, t, 0, -h + t)]
         )
     )
-    xml = (
-        f'<body name="bin"><geom name="bin_floor" type="box" size="{h} {h} 0.005" pos="0 0 0.005" '
-        f'rgba="{c}"/>{walls}</body>'
-    )
+    return f'<geom name="{name}_floor" type="box" size="{h} {h} 0.005" pos="0 0 0.005" rgba="{rgba}"/>{walls}'
+
+
+def bin_() -> ObjectSpec:
+    xml = f'<body name="bin">{_tray("bin", BIN_HALF, BIN_WALL_HEIGHT, "0.45 0.3 0.2 1")}</body>'
     return ObjectSpec(name="bin", kind="bin", xml=xml)
 
 
@@ -188,18 +189,9 @@ def cabinet() -> list[ObjectSpec]:
 
 def box_with_lid() -> list[ObjectSpec]:
     """An open box with a lid on a hinge along y at its back top edge (``lid_joint``, 0 = shut)."""
-    h, H, t = BOX_HALF, BOX_HEIGHT, 0.005
-    c = "0.3 0.55 0.6 1"
-    walls = "".join(
-        f'<geom name="box_wall{i}" type="box" size="{sx} {sy} {H / 2}" pos="{px} {py} {H / 2}" rgba="{c}"/>'
-        for i, (sx, sy, px, py) in enumerate(
-            [(t, h, h - t, 0), (t, h, -h + t, 0), (h, t, 0, h - t), (h, t, 0, -h + t)]
-        )
-    )
+    h, H = BOX_HALF, BOX_HEIGHT
     xml = (
-        f'<body name="box"><geom name="box_floor" type="box" size="{h} {h} 0.005" pos="0 0 0.005" '
-        f'rgba="{c}"/>'
-        f"{walls}"
+        f'<body name="box">{_tray("box", h, H, "0.3 0.55 0.6 1")}'
         f'<body name="box_lid" pos="{h} 0 {H}">'
         f'<joint name="lid_joint" type="hinge" axis="0 1 0" range="0 {LID_OPEN_ANGLE}" damping="0.002" '
         f'limited="true" armature="0.002"/>'

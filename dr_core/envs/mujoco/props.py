@@ -194,6 +194,20 @@ def hinged(
     return specs
 
 
+def _jointed(
+    base: str, base_geoms: str, name: str, pos: Sequence[float], joint: str, geoms: str
+) -> ObjectSpec:
+    """A fixed body ``base`` carrying a child body ``name`` on a joint ``<name>_joint`` (its
+    type, axis and dynamics in ``joint``) at ``pos``; the two never collide with each other."""
+    xml = (
+        f'<body name="{base}">{base_geoms}'
+        f'<body name="{name}" pos="{pos[0]:.4g} {pos[1]:.4g} {pos[2]:.4g}">'
+        f'<joint name="{name}_joint" {joint}/>'
+        f"{geoms}</body></body>"
+    )
+    return ObjectSpec(name=base, kind=base.rsplit("_", 1)[-1], xml=xml, excludes=((base, name),))
+
+
 def knob(
     name: str,
     base: str,
@@ -207,15 +221,9 @@ def knob(
     fixed body ``base`` (an oven, a tap foot)."""
     bh = bar_half
     bar = box_geom(f"{name}_geom", bh, (0, 0, bh[2]), colour, f'mass="0.05" {_GRIP}')
-    xml = (
-        f'<body name="{base}">{base_geoms}'
-        f'<body name="{name}" pos="{xy[0]:.4g} {xy[1]:.4g} {stem_top:.4g}">'
-        f'<joint name="{name}_joint" type="hinge" axis="0 0 1" range="-2.2 2.2" damping="0.3" '
-        f'frictionloss="0.05" limited="true"/>'
-        f"{bar}</body></body>"
-    )
+    hinge = 'type="hinge" axis="0 0 1" range="-2.2 2.2" damping="0.3" frictionloss="0.05" limited="true"'
     return [
-        ObjectSpec(name=base, kind=base.rsplit("_", 1)[-1], xml=xml, excludes=((base, name),)),
+        _jointed(base, base_geoms, name, (xy[0], xy[1], stem_top), hinge, bar),
         ObjectSpec(name=name, kind="knob", graspable=True),
     ]
 
@@ -226,14 +234,8 @@ def push_button(
     """A spring-return push button ``name`` (slide joint ``<name>_joint``) at ``pos`` on a fixed
     body ``base`` (a lamp foot)."""
     cap = cyl_geom(f"{name}_geom", 0.02, 0.005, (0, 0, 0), colour, 'mass="0.02"')
-    xml = (
-        f'<body name="{base}">{base_geoms}'
-        f'<body name="{name}" pos="{pos[0]:.4g} {pos[1]:.4g} {pos[2]:.4g}">'
-        f'<joint name="{name}_joint" type="slide" axis="0 0 1" range="-0.012 0" damping="0.5" '
-        f'stiffness="40" springref="0.01" limited="true"/>'
-        f"{cap}</body></body>"
+    spring = (
+        'type="slide" axis="0 0 1" range="-0.012 0" damping="0.5" stiffness="40" springref="0.01" '
+        'limited="true"'
     )
-    return [
-        ObjectSpec(name=base, kind=base.rsplit("_", 1)[-1], xml=xml, excludes=((base, name),)),
-        ObjectSpec(name=name, kind="button"),
-    ]
+    return [_jointed(base, base_geoms, name, pos, spring, cap), ObjectSpec(name=name, kind="button")]

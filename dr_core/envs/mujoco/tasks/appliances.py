@@ -15,8 +15,8 @@ import numpy as np
 
 from dr_core.envs.mujoco import props as P
 from dr_core.envs.mujoco.expert import APPROACH_Z, FINGERTIP_BELOW_SITE, PUSHER_HALF, Plan
-from dr_core.envs.mujoco.tasks.base import Task
-from dr_core.envs.mujoco.tasks.household import grasp_height
+from dr_core.envs.mujoco.tasks.joint_framework import JointTask, grasp_and_turn
+from dr_core.envs.mujoco.tasks.pick_place_framework import grasp_height
 
 DOOR_T = 0.008  # half-thickness of a door or lid panel
 
@@ -26,25 +26,26 @@ def _rot(v: np.ndarray, a: float) -> np.ndarray:
     return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
 
 
-class _CloseDoor(Task):
+class _CloseDoor(JointTask):
     """A cabinet with a door on a vertical hinge at its front (side ``side``: -1 = right, as
     seen from the robot; +1 = left), open at the start; the closed fingers push it shut."""
 
     initial_gripper_open = False
-    carcass: ClassVar[str] = "fridge"
+    fixture = "fridge"  # the carcass; its door is ``<fixture>_door``
     half: ClassVar[tuple[float, float, float]] = (0.08, 0.1, 0.3)  # hx, hy, height
     side: ClassVar[int] = -1
     colour: ClassVar[str] = "white"
-    region: ClassVar[tuple[tuple[float, float], tuple[float, float]]] = ((0.6, 0.64), (-0.04, 0.04))
-    phrasings: ClassVar[tuple[str, ...]] = ()
+    region = ((0.6, 0.64), (-0.04, 0.04))
+    start = (1.2, 1.45)
+    done_below = 0.2
 
     @property
-    def door(self) -> str:
-        return f"{self.carcass}_door"
+    def joint(self) -> str:
+        return f"{self.fixture}_door_joint"
 
     def object_specs(self):
         hx, hy, h = self.half
-        t, c, n = 0.006, self.colour, self.carcass
+        t, c, n = 0.006, self.colour, self.fixture
         g = "".join(
             P.box_geom(f"{n}_{k}", half, pos, c)
             for k, half, pos in (
@@ -70,21 +71,9 @@ class _CloseDoor(Task):
             frictionloss=0.02,
         )
 
-    def variation_count(self):
-        return 1
-
-    def init_episode(self, sim, rng, variation):
-        (x0, x1), (y0, y1) = self.region
-        sim.place_fixed(self.carcass, (rng.uniform(x0, x1), rng.uniform(y0, y1), 0.0))
-        sim.set_joint_value(f"{self.door}_joint", rng.uniform(1.2, 1.45))
-        return list(self.phrasings)
-
-    def success(self, sim, variation, task_vars):
-        return sim.joint_value(f"{self.door}_joint") < 0.2
-
     def _pusher_at(self, sim, q: float, standoff: float, r: float) -> np.ndarray:
         hx, hy, _ = self.half
-        c = sim.body_pos(self.carcass)[:2]
+        c = sim.body_pos(self.fixture)[:2]
         hinge = c + np.array([-hx - DOOR_T, self.side * hy])
         a = -self.side * q
         u = _rot(np.array([0.0, -self.side]), a)
@@ -92,7 +81,7 @@ class _CloseDoor(Task):
         return hinge + r * u + n * (DOOR_T + PUSHER_HALF + standoff)
 
     def expert(self, sim, variation):
-        q0 = sim.joint_value(f"{self.door}_joint")
+        q0 = sim.joint_value(self.joint)
         r = 1.4 * self.half[1]  # 70 % of the door's width from the hinge
         plan = Plan(False)
         # The upper finger links push the door's top edge; the hand stays above the door.
@@ -108,52 +97,47 @@ class _CloseDoor(Task):
 
 class CloseFridge(_CloseDoor):
     name = "close_fridge"
-    split = "unseen"
-    level = 1
-    rlbench_name = "close_fridge"
     description = "push the open fridge door shut (a hinged door on a box carcass)"
     phrasings = ("close the fridge", "shut the fridge door", "push the fridge door closed")
 
 
 class CloseMicrowave(_CloseDoor):
     name = "close_microwave"
-    split = "unseen"
-    level = 1
-    rlbench_name = "close_microwave"
     description = "push the open microwave door shut (the same hinged door, smaller, hinged left)"
-    carcass = "microwave"
+    fixture = "microwave"
     half = (0.07, 0.09, 0.14)
     side = 1
     colour = "dark"
     phrasings = ("close the microwave", "shut the microwave door", "push the microwave door closed")
 
 
-class _CloseLid(Task):
+class _CloseLid(JointTask):
     """A base with a panel hinged along y at its back top edge, standing just past vertical;
     pushed over from behind it falls shut."""
 
     initial_gripper_open = False
-    base: ClassVar[str] = "laptop"
+    fixture = "laptop"  # the base; its panel is ``<fixture>_<part>``
     part: ClassVar[str] = "lid"
     half: ClassVar[tuple[float, float, float]] = (0.08, 0.1, 0.015)  # hx, hy, hinge height
-    open_angle: ClassVar[tuple[float, float]] = (1.72, 1.82)
+    start = (1.72, 1.82)
     colour: ClassVar[str] = "grey"
     bowl: ClassVar[bool] = False  # the base is an open box (a toilet bowl), else a slab
-    phrasings: ClassVar[tuple[str, ...]] = ()
+    region = ((0.42, 0.5), (-0.14, 0.14))
+    done_below = 0.2
 
     @property
-    def panel(self) -> str:
-        return f"{self.base}_{self.part}"
+    def joint(self) -> str:
+        return f"{self.fixture}_{self.part}_joint"
 
     def object_specs(self):
         hx, hy, h = self.half
         if self.bowl:
-            g = P.open_box(self.base, hx, hy, h, self.colour).xml
+            g = P.open_box(self.fixture, hx, hy, h, self.colour).xml
             g = g[g.index(">") + 1 : g.rindex("</body>")]  # the box's geoms, inside our body
         else:
-            g = P.box_geom(f"{self.base}_geom", (hx, hy, h / 2), (0, 0, h / 2), self.colour)
+            g = P.box_geom(f"{self.fixture}_geom", (hx, hy, h / 2), (0, 0, h / 2), self.colour)
         return P.hinged(
-            self.base,
+            self.fixture,
             self.part,
             g,
             hinge_pos=(hx, 0, h),
@@ -165,19 +149,8 @@ class _CloseLid(Task):
             damping=0.005,
         )
 
-    def variation_count(self):
-        return 1
-
-    def init_episode(self, sim, rng, variation):
-        sim.place_fixed(self.base, (rng.uniform(0.42, 0.5), rng.uniform(-0.14, 0.14), 0.0))
-        sim.set_joint_value(f"{self.panel}_joint", rng.uniform(*self.open_angle))
-        return list(self.phrasings)
-
-    def success(self, sim, variation, task_vars):
-        return sim.joint_value(f"{self.panel}_joint") < 0.2
-
     def expert(self, sim, variation):
-        b = sim.body_pos(self.base)
+        b = sim.body_pos(self.fixture)
         hx, _, h = self.half
         hinge_x = b[0] + hx
         tip = h + 2 * hx  # the open panel's top
@@ -192,35 +165,30 @@ class _CloseLid(Task):
 
 class CloseLaptopLid(_CloseLid):
     name = "close_laptop_lid"
-    split = "unseen"
-    level = 1
-    rlbench_name = "close_laptop_lid"
     description = "push the open laptop lid over so it falls shut (the hinged-panel primitive as a lid)"
     phrasings = ("close laptop lid", "close the laptop", "shut the lid of the laptop")
 
 
 class ToiletSeatDown(_CloseLid):
     name = "toilet_seat_down"
-    split = "unseen"
-    level = 1
-    rlbench_name = "toilet_seat_down"
     description = "push the raised toilet seat over so it falls down onto the bowl"
-    base = "toilet"
+    fixture = "toilet"
     part = "seat"
     half = (0.07, 0.075, 0.07)
-    open_angle = (1.7, 1.8)
+    start = (1.7, 1.8)
     colour = "white"
     bowl = True
     phrasings = ("toilet seat down", "put the toilet seat down", "lower the toilet seat")
 
 
 # -- the lamp -----------------------------------------------------------------------------------
-class _Lamp(Task):
+class _Lamp(JointTask):
     """A lamp whose foot carries a push button; each press toggles the light."""
 
     initial_gripper_open = False
+    fixture, joint = "lamp", "lamp_button_joint"
+    region = ((0.4, 0.58), (-0.18, 0.18))
     start_on: ClassVar[bool] = False
-    phrasings: ClassVar[tuple[str, ...]] = ()
 
     def object_specs(self):
         g = (
@@ -233,14 +201,6 @@ class _Lamp(Task):
         )
         return P.push_button("lamp_button", "lamp", g, (-0.03, 0.0, 0.035), "red")
 
-    def variation_count(self):
-        return 1
-
-    def init_episode(self, sim, rng, variation):
-        sim.place_fixed("lamp", (rng.uniform(0.4, 0.58), rng.uniform(-0.18, 0.18), 0.0))
-        sim.set_joint_value("lamp_button_joint", 0.0)
-        return list(self.phrasings)
-
     def _show(self, sim, on: bool) -> None:
         gid = sim.model.geom("lamp_bulb").id
         sim.model.geom_rgba[gid] = (1.0, 0.95, 0.3, 1.0) if on else (0.4, 0.4, 0.42, 1.0)
@@ -251,13 +211,13 @@ class _Lamp(Task):
         self._show(sim, self.start_on)
 
     def on_tick(self, sim, task_vars):
-        down = sim.joint_value("lamp_button_joint") < -0.006
+        down = sim.joint_value(self.joint) < -0.006
         if down and not task_vars.get("button_down"):
             task_vars["lamp_on"] = not task_vars.get("lamp_on", self.start_on)
             self._show(sim, task_vars["lamp_on"])
         task_vars["button_down"] = down
 
-    def success(self, sim, variation, task_vars):
+    def success(self, sim, variation, task_vars):  # the light's latched state, not the button's
         return bool(task_vars.get("lamp_on", self.start_on)) != self.start_on
 
     def expert(self, sim, variation):
@@ -267,30 +227,25 @@ class _Lamp(Task):
 
 class LampOn(_Lamp):
     name = "lamp_on"
-    split = "unseen"
-    level = 1
-    rlbench_name = "lamp_on"
     description = "press the lamp's button to switch it on (the light is off at the start)"
     phrasings = ("turn on the light", "switch the lamp on", "press the button to turn the lamp on")
 
 
 class LampOff(_Lamp):
     name = "lamp_off"
-    split = "unseen"
-    level = 1
-    rlbench_name = "lamp_off"
     description = "press the lamp's button to switch it off (the light is on at the start)"
     start_on = True
     phrasings = ("turn off the light", "switch the lamp off", "press the button to turn the lamp off")
 
 
 # -- the oven -----------------------------------------------------------------------------------
-class TurnOvenOn(Task):
+class TurnOvenOn(JointTask):
     name = "turn_oven_on"
-    split = "unseen"
-    level = 2
-    rlbench_name = "turn_oven_on"
     description = "grasp the oven's knob and turn it (the tap's turn on a novel object)"
+    fixture, joint = "oven", "oven_knob_joint"
+    region = ((0.5, 0.58), (-0.15, 0.15))
+    done_above = 1.0
+    phrasings = ("turn on the oven", "switch the oven on", "turn the oven knob to on")
     OVEN_TOP, STEM_TOP = 0.12, 0.16
     BAR = (0.03, 0.008, 0.012)
 
@@ -306,26 +261,9 @@ class TurnOvenOn(Task):
         )
         return P.knob("oven_knob", "oven", g, self.STEM_TOP, self.BAR, "silver", xy=(-0.05, 0.0))
 
-    def variation_count(self):
-        return 1
-
-    def init_episode(self, sim, rng, variation):
-        sim.place_fixed("oven", (rng.uniform(0.5, 0.58), rng.uniform(-0.15, 0.15), 0.0))
-        sim.set_joint_value("oven_knob_joint", 0.0)
-        return ["turn on the oven", "switch the oven on", "turn the oven knob to on"]
-
-    def success(self, sim, variation, task_vars):
-        return sim.joint_value("oven_knob_joint") > 1.0
-
     def expert(self, sim, variation):
-        p = sim.body_pos("oven_knob")
         z = grasp_height(self.STEM_TOP + 2 * self.BAR[2], self.OVEN_TOP)
-        plan = Plan(True)
-        plan.move((p[0], p[1], max(z + 0.1, APPROACH_Z)), "approach", yaw=0.0)
-        plan.move((p[0], p[1], z), "descend")
-        plan.gripper(False, "grasp")
-        plan.move((p[0], p[1], z), "turn", yaw=1.4)
-        return plan.gripper(True, "release").waypoints
+        return grasp_and_turn(sim.body_pos("oven_knob"), z, max(z + 0.1, APPROACH_Z), 1.4)
 
 
 __all__ = [

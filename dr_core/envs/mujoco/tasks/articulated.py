@@ -17,6 +17,7 @@ from dr_core.envs.mujoco.expert import (
     grasp_site_z,
 )
 from dr_core.envs.mujoco.tasks.base import Task, sample_layout
+from dr_core.envs.mujoco.tasks.joint_framework import JointTask, grasp_and_turn
 
 DRAWER_OPEN_SUCCESS = 0.1  # m pulled out
 BUTTON_PRESSED = 0.006  # m pushed down
@@ -25,12 +26,6 @@ PULL = 0.13  # how far the expert pulls the drawer
 
 def handle_xy(sim) -> np.ndarray:
     return sim.body_pos("drawer_handle")[:2]
-
-
-def _place_cabinet(sim, rng, y_range=(-0.12, 0.12)) -> np.ndarray:
-    c = np.array([rng.uniform(0.6, 0.66), rng.uniform(*y_range), 0.0])
-    sim.place_fixed("cabinet", c)
-    return c
 
 
 def _open_drawer(plan: Plan, sim) -> Plan:
@@ -44,45 +39,36 @@ def _open_drawer(plan: Plan, sim) -> Plan:
     return plan.gripper(True, "release")
 
 
-class OpenDrawer(Task):
-    name = "open_drawer"
-    split = "seen"
-    rlbench_name = "open_drawer"
-    description = "grasp the drawer handle and pull the drawer open"
+class _Drawer(JointTask):
+    """The drawer cabinet, at the back of the table."""
+
+    fixture, joint = "cabinet", "drawer_joint"
+    region = ((0.6, 0.66), (-0.12, 0.12))
 
     def object_specs(self):
         return O.cabinet()
 
-    def variation_count(self):
-        return 1
 
-    def init_episode(self, sim, rng, variation):
-        _place_cabinet(sim, rng)
-        sim.set_joint_value("drawer_joint", 0.0)
-        return ["open the drawer", "pull the drawer open", "slide the drawer out"]
-
-    def success(self, sim, variation, task_vars):
-        return sim.joint_value("drawer_joint") > DRAWER_OPEN_SUCCESS
+class OpenDrawer(_Drawer):
+    name = "open_drawer"
+    description = "grasp the drawer handle and pull the drawer open"
+    done_above = DRAWER_OPEN_SUCCESS
+    phrasings = ("open the drawer", "pull the drawer open", "slide the drawer out")
 
     def expert(self, sim, variation):
         return _open_drawer(Plan(True), sim).waypoints
 
 
-class CloseDrawer(OpenDrawer):
+class CloseDrawer(_Drawer):
     name = "close_drawer"
     split = "unseen"
     level = 1
     rlbench_name = "close_drawer"
     description = "push the open drawer shut with the closed gripper (reverse of open_drawer)"
     initial_gripper_open = False
-
-    def init_episode(self, sim, rng, variation):
-        _place_cabinet(sim, rng)
-        sim.set_joint_value("drawer_joint", rng.uniform(0.11, 0.14))
-        return ["close the drawer", "push the drawer shut", "shut the drawer"]
-
-    def success(self, sim, variation, task_vars):
-        return sim.joint_value("drawer_joint") < 0.02
+    start = (0.11, 0.14)
+    done_below = 0.02
+    phrasings = ("close the drawer", "push the drawer shut", "shut the drawer")
 
     def expert(self, sim, variation):
         c = sim.body_pos("cabinet")
@@ -124,8 +110,6 @@ class _Buttons(Task):
 
 class PushButtons(_Buttons):
     name = "push_buttons"
-    split = "seen"
-    rlbench_name = "push_buttons"
     description = "press the button of the named colour"
 
     def variation_count(self):
@@ -181,11 +165,11 @@ class PushButtonsInOrder(_Buttons):
         return plan.waypoints
 
 
-class TurnTap(Task):
+class TurnTap(JointTask):
     name = "turn_tap"
-    split = "seen"
-    rlbench_name = "turn_tap"
     description = "grasp the tap handle and turn it a quarter turn in the named direction"
+    fixture, joint = "tap_stem", "tap_joint"
+    region = ((0.4, 0.58), (-0.18, 0.18))
     turn = 1.4  # rad the expert turns (success needs > 1.0)
 
     def object_specs(self):
@@ -194,10 +178,7 @@ class TurnTap(Task):
     def variation_count(self):
         return 2
 
-    def init_episode(self, sim, rng, variation):
-        xy = sample_layout(rng, [0.06], region_x=(0.4, 0.58), region_y=(-0.18, 0.18))[0]
-        sim.place_fixed("tap_stem", (*xy, 0.0))
-        sim.set_joint_value("tap_joint", 0.0)
+    def describe(self, variation):
         word = "clockwise" if variation % 2 == 0 else "anticlockwise"
         return [f"turn the tap {word}", f"rotate the tap handle {word}", f"twist the tap {word}"]
 
@@ -205,40 +186,27 @@ class TurnTap(Task):
         return -1.0 if variation % 2 == 0 else 1.0  # clockwise seen from above = negative yaw
 
     def success(self, sim, variation, task_vars):
-        return self.sign(variation) * sim.joint_value("tap_joint") > 1.0
+        return self.sign(variation) * sim.joint_value(self.joint) > 1.0
 
     def expert(self, sim, variation):
-        p = sim.body_pos("tap")
         z = grasp_site_z(O.TAP_BAR_TOP)
-        plan = Plan(True)
-        plan.move((p[0], p[1], z + 0.1), "approach", yaw=0.0)
-        plan.move((p[0], p[1], z), "descend")
-        plan.gripper(False, "grasp")
-        plan.move((p[0], p[1], z), "turn", yaw=self.sign(variation) * self.turn)
-        return plan.gripper(True, "release").waypoints
+        return grasp_and_turn(sim.body_pos("tap"), z, z + 0.1, self.sign(variation) * self.turn)
 
 
-class CloseBox(Task):
+class CloseBox(JointTask):
     name = "close_box"
     split = "seen"
     rlbench_name = "close_box"
     description = "push the open lid of the box shut with the closed gripper"
     initial_gripper_open = False
+    fixture, joint = "box", "lid_joint"
+    region = ((0.4, 0.5), (-0.16, 0.16))
+    start = O.LID_OPEN_ANGLE
+    done_below = 0.2
+    phrasings = ("close the box", "shut the lid of the box", "close the box lid")
 
     def object_specs(self):
         return O.box_with_lid()
-
-    def variation_count(self):
-        return 1
-
-    def init_episode(self, sim, rng, variation):
-        xy = sample_layout(rng, [0.1], region_x=(0.4, 0.5), region_y=(-0.16, 0.16))[0]
-        sim.place_fixed("box", (*xy, 0.0))
-        sim.set_joint_value("lid_joint", O.LID_OPEN_ANGLE)
-        return ["close the box", "shut the lid of the box", "close the box lid"]
-
-    def success(self, sim, variation, task_vars):
-        return sim.joint_value("lid_joint") < 0.2
 
     def expert(self, sim, variation):
         b = sim.body_pos("box")
@@ -249,21 +217,16 @@ class CloseBox(Task):
         return plan.move((b[0] - 0.03, b[1], z), "push").waypoints
 
 
-class PutItemInDrawer(Task):
+class PutItemInDrawer(_Drawer):
     name = "put_item_in_drawer"
-    split = "seen"  # an AGNOSTOS seen task
-    rlbench_name = "put_item_in_drawer"
     description = "open the drawer, then put the block in it"
+    region = ((0.6, 0.66), (-0.06, 0.06))  # centred, so the block fits beside it
 
     def object_specs(self):
-        return [*O.cabinet(), O.block("red")]
-
-    def variation_count(self):
-        return 1
+        return [*super().object_specs(), O.block("red")]
 
     def init_episode(self, sim, rng, variation):
-        c = _place_cabinet(sim, rng, y_range=(-0.06, 0.06))
-        sim.set_joint_value("drawer_joint", 0.0)
+        c = self.place(sim, rng)
         side = 1.0 if rng.uniform() < 0.5 else -1.0
         xy = np.array([rng.uniform(0.4, 0.5), c[1] + side * rng.uniform(0.19, 0.22)])
         sim.place_free("red_block", (*xy, O.BLOCK_HALF))

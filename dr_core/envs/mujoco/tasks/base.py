@@ -14,8 +14,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from dr_core.envs.agnostos import AGNOSTOS_TASKS, agnostos_split
 from dr_core.envs.base import Split, TaskInfo
-from dr_core.envs.exceptions import SceneError
+from dr_core.envs.exceptions import EnvError, SceneError
 from dr_core.envs.mujoco.expert import Waypoint
 from dr_core.envs.mujoco.objects import ObjectSpec
 
@@ -71,7 +72,10 @@ def _sample_once(
 
 
 class Task(ABC):
-    """One task of the suite. Subclasses set the class attributes and the four methods."""
+    """One task of the suite. Subclasses set the class attributes and the four methods.
+
+    A task named as an AGNOSTOS task takes its split, level and RLBench name from the
+    AGNOSTOS table (:mod:`dr_core.envs.agnostos`); the suite's extra tasks declare them."""
 
     name: ClassVar[str]
     split: ClassVar[Split]
@@ -80,6 +84,20 @@ class Task(ABC):
     description: ClassVar[str] = ""
     initial_gripper_open: ClassVar[bool] = True
     max_steps: ClassVar[int] = 25
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        name = cls.__dict__.get("name")
+        if name not in AGNOSTOS_TASKS:
+            return
+        split, level = agnostos_split(name)
+        declared = {k: cls.__dict__[k] for k in ("split", "level", "rlbench_name") if k in cls.__dict__}
+        if declared:
+            raise EnvError(
+                f"{cls.__name__} ({name!r}) declares {', '.join(declared)}; an AGNOSTOS task takes "
+                f"them from dr_core.envs.agnostos (split {split!r}, level {level}, rlbench_name {name!r})"
+            )
+        cls.split, cls.level, cls.rlbench_name = split, level, name
 
     @abstractmethod
     def object_specs(self) -> list[ObjectSpec]:

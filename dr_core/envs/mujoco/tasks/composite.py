@@ -11,7 +11,7 @@ import numpy as np
 from dr_core.envs.mujoco import props as P
 from dr_core.envs.mujoco.expert import CARRY_Z, Plan
 from dr_core.envs.mujoco.tasks.base import Task, sample_layout
-from dr_core.envs.mujoco.tasks.household import Item, draw_style, pick, put
+from dr_core.envs.mujoco.tasks.pick_place_framework import Item, draw_style, pick, put
 
 
 def _touching(sim: Any, a: str, b: str) -> bool:
@@ -33,9 +33,6 @@ class _Styled(Task):
 
 class TakeUsbOutOfComputer(_Styled):
     name = "take_usb_out_of_computer"
-    split = "unseen"
-    level = 2
-    rlbench_name = "take_usb_out_of_computer"
     description = "pull the usb stick up out of the computer's port (the port faces up here)"
     TOP, PORT_H = 0.015, 0.012
     usb = Item("usb", "box", (0.012, 0.008, 0.036), "blue", 0.02)
@@ -79,9 +76,6 @@ class TakeUsbOutOfComputer(_Styled):
 
 class TakeLidOffSaucepan(_Styled):
     name = "take_lid_off_saucepan"
-    split = "unseen"
-    level = 2
-    rlbench_name = "take_lid_off_saucepan"
     description = "lift the lid off the saucepan by its knob and put it down on the table"
     RIM = 0.06
     lid = Item("saucepan_lid", "box", (0.065, 0.065, 0.005), "silver", 0.06)
@@ -128,9 +122,6 @@ class TakeLidOffSaucepan(_Styled):
 
 class TakePlateOffColoredDishRack(_Styled):
     name = "take_plate_off_colored_dish_rack"
-    split = "unseen"
-    level = 2
-    rlbench_name = "take_plate_off_colored_dish_rack"
     description = "lift the plate out of the dish rack of the named colour and put it down on the table"
     colours = ("red", "green")
     BASE = 0.015
@@ -177,9 +168,6 @@ class TakePlateOffColoredDishRack(_Styled):
 
 class BasketballInHoop(_Styled):
     name = "basketball_in_hoop"
-    split = "unseen"
-    level = 2
-    rlbench_name = "basketball_in_hoop"
     description = "pick up the ball and drop it through the hoop (scoring is latched)"
     RING_Z, RING_HALF = 0.2, 0.045
     ball = Item("basketball", "sphere", (0.021,), "orange", 0.04)
@@ -237,9 +225,6 @@ class BasketballInHoop(_Styled):
 
 class BeatTheBuzz(_Styled):
     name = "beat_the_buzz"
-    split = "unseen"
-    level = 2
-    rlbench_name = "beat_the_buzz"
     description = (
         "carry the wand along the wire to its far end without touching it (the wand passes above the wire)"
     )
@@ -300,9 +285,6 @@ class BeatTheBuzz(_Styled):
 
 class UnplugCharger(_Styled):
     name = "unplug_charger"
-    split = "unseen"
-    level = 2
-    rlbench_name = "unplug_charger"
     description = "grasp the charger against the wall socket and pull it away from the wall"
     charger = Item("charger", "box", (0.022, 0.018, 0.022), "white", 0.05)
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import itertools
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -34,11 +34,21 @@ def _place_on(plan: Plan, kind: str, xy: Any, surface_z: float, carry_z: float =
 
 
 class _ColourTask(Task):
+    """Tasks on coloured blocks or cups; the instruction fills ``phrasings`` from :meth:`words`."""
+
     colours: tuple[str, ...] = ("red", "green", "blue")
     kind = "block"
+    phrasings: ClassVar[tuple[str, ...]] = ()
 
     def item(self, variation: int) -> str:
         return f"{self.colours[variation % len(self.colours)]}_{self.kind}"
+
+    def words(self, variation: int) -> dict[str, str]:
+        """The fields the phrasings name (by default the variation's item)."""
+        return {"item": self.item(variation).replace("_", " ")}
+
+    def describe(self, variation: int) -> list[str]:
+        return [t.format(**self.words(variation)) for t in self.phrasings]
 
     def item_specs(self) -> list[O.ObjectSpec]:
         make = O.block if self.kind == "block" else O.cup
@@ -53,6 +63,7 @@ class PickAndLift(_ColourTask):
     split = "seen"
     rlbench_name = "pick_and_lift"
     description = "pick up the named block and lift it"
+    phrasings = ("pick up the {item} and lift it", "lift the {item}", "grasp the {item} and raise it up")
 
     def object_specs(self):
         return self.item_specs()
@@ -62,8 +73,7 @@ class PickAndLift(_ColourTask):
             self.item_specs(), sample_layout(rng, [BLOCK_R] * len(self.colours)), strict=True
         ):
             sim.place_free(spec.name, (*xy, _half(self.kind)), yaw=0.0)
-        c = self.item(variation).replace("_", " ")
-        return [f"pick up the {c} and lift it", f"lift the {c}", f"grasp the {c} and raise it up"]
+        return self.describe(variation)
 
     def success(self, sim, variation, task_vars):
         name = self.item(variation)
@@ -92,6 +102,11 @@ class _PutIn(_ColourTask):
 
     colours = ("red", "green")
     receptacle = "bin"
+    phrasings = (
+        "put the {item} {prep} the {receptacle}",
+        "place the {item} {prep} the {receptacle}",
+        "move the {item} {onto} the {receptacle}",
+    )
 
     def receptacle_spec(self) -> O.ObjectSpec:
         return O.bin_() if self.receptacle == "bin" else O.plate()
@@ -105,13 +120,16 @@ class _PutIn(_ColourTask):
         sim.place_fixed(self.receptacle, (*xy[0], 0.0))
         for spec, p in zip(self.item_specs(), xy[1:], strict=True):
             sim.place_free(spec.name, (*p, _half(self.kind)))
-        c = self.item(variation).replace("_", " ")
-        prep = "in" if self.receptacle == "bin" else "on"
-        return [
-            f"put the {c} {prep} the {self.receptacle}",
-            f"place the {c} {prep} the {self.receptacle}",
-            f"move the {c} {'into' if prep == 'in' else 'onto'} the {self.receptacle}",
-        ]
+        return self.describe(variation)
+
+    def words(self, variation):
+        into = self.receptacle == "bin"
+        return {
+            **super().words(variation),
+            "prep": "in" if into else "on",
+            "onto": "into" if into else "onto",
+            "receptacle": self.receptacle,
+        }
 
     def surface_z(self) -> float:
         return 0.01 if self.receptacle == "bin" else O.PLATE_HEIGHT
@@ -161,6 +179,11 @@ class PutTwoBlocksInBin(_PutIn):
     split = "unseen"
     level = 2
     description = "put both blocks into the bin, in the given order (a composition)"
+    phrasings = (
+        "put the {first} and then the {second} in the bin",
+        "drop the {first} into the bin, then the {second}",
+        "first put the {first} in the bin, then the {second}",
+    )
 
     def variation_count(self):
         return 2
@@ -169,14 +192,9 @@ class PutTwoBlocksInBin(_PutIn):
         a, b = (f"{c}_block" for c in self.colours)
         return (a, b) if variation % 2 == 0 else (b, a)
 
-    def init_episode(self, sim, rng, variation):
-        super().init_episode(sim, rng, 0)
-        a, b = (n.replace("_", " ") for n in self.order(variation))
-        return [
-            f"put the {a} and then the {b} in the bin",
-            f"drop the {a} into the bin, then the {b}",
-            f"first put the {a} in the bin, then the {b}",
-        ]
+    def words(self, variation):
+        first, second = (n.replace("_", " ") for n in self.order(variation))
+        return {"first": first, "second": second}
 
     def success(self, sim, variation, task_vars):
         c = sim.body_pos("bin")
@@ -201,10 +219,14 @@ class PutTwoBlocksInBin(_PutIn):
 
 class StackBlocks(_ColourTask):
     name = "stack_blocks"
-    split = "seen"
-    rlbench_name = "stack_blocks"
     description = "stack one named block on another"
     pairs = tuple(itertools.permutations(("red", "green", "blue"), 2))
+    phrasings = (
+        "stack the {top} on the {bottom}",
+        "put the {top} on top of the {bottom}",
+        "place the {top} onto the {bottom}",
+    )
+    lift = 0.04  # carried this far above CARRY_Z, clear of the bottom item
 
     def object_specs(self):
         return self.item_specs()
@@ -221,12 +243,11 @@ class StackBlocks(_ColourTask):
             self.item_specs(), sample_layout(rng, [BLOCK_R + 0.01] * len(self.colours)), strict=True
         ):
             sim.place_free(spec.name, (*xy, _half(self.kind)))
+        return self.describe(variation)
+
+    def words(self, variation):
         top, bottom = (n.replace("_", " ") for n in self.pair(variation))
-        return [
-            f"stack the {top} on the {bottom}",
-            f"put the {top} on top of the {bottom}",
-            f"place the {top} onto the {bottom}",
-        ]
+        return {"top": top, "bottom": bottom}
 
     def success(self, sim, variation, task_vars):
         top, bottom = self.pair(variation)
@@ -240,36 +261,33 @@ class StackBlocks(_ColourTask):
 
     def expert(self, sim, variation):
         top, bottom = self.pair(variation)
-        plan = _pick(Plan(True), sim, top, self.kind, lift_z=CARRY_Z + 0.04)
+        plan = _pick(Plan(True), sim, top, self.kind, lift_z=CARRY_Z + self.lift)
         pb = sim.body_pos(bottom)
-        return _place_on(plan, self.kind, pb[:2], pb[2] + _half(self.kind), carry_z=CARRY_Z + 0.04).waypoints
+        carry_z = CARRY_Z + self.lift
+        return _place_on(plan, self.kind, pb[:2], pb[2] + _half(self.kind), carry_z=carry_z).waypoints
 
 
 class StackCups(StackBlocks):
     name = "stack_cups"
-    split = "seen"  # an AGNOSTOS seen task
-    rlbench_name = "stack_cups"
     description = "stack one named cup on another (RLBench stacks all three; one pair here)"
     kind = "cup"
     colours = ("red", "blue", "green")
     pairs = (("red", "blue"), ("blue", "green"), ("green", "red"))
-
-    def expert(self, sim, variation):
-        top, bottom = self.pair(variation)
-        plan = _pick(Plan(True), sim, top, self.kind, lift_z=CARRY_Z + 0.08)
-        pb = sim.body_pos(bottom)
-        return _place_on(plan, self.kind, pb[:2], pb[2] + _half(self.kind), carry_z=CARRY_Z + 0.08).waypoints
+    lift = 0.08
 
 
 class SlideBlockToColorTarget(_ColourTask):
     name = "slide_block_to_color_target"
-    split = "seen"
-    rlbench_name = "slide_block_to_color_target"
     description = "push the block with the closed gripper onto the named coloured target"
     initial_gripper_open = False
     kind = "block"
     target_colours = ("green", "blue")
     item_colour = "red"
+    phrasings = (
+        "slide the {item} to the {colour} target",
+        "push the {item} onto the {colour} square",
+        "slide the {item} onto the {colour} target",
+    )
 
     def object_specs(self):
         make = O.block if self.kind == "block" else O.cup
@@ -297,13 +315,10 @@ class SlideBlockToColorTarget(_ColourTask):
         for c in self.target_colours:
             name = f"{c}_target"
             sim.place_fixed(name, (*(goal if name == chosen else other), 0.0))
-        what = f"{self.item_colour} {self.kind}"
-        colour = chosen.split("_")[0]
-        return [
-            f"slide the {what} to the {colour} target",
-            f"push the {what} onto the {colour} square",
-            f"slide the {what} onto the {colour} target",
-        ]
+        return self.describe(variation)
+
+    def words(self, variation):
+        return {"item": f"{self.item_colour} {self.kind}", "colour": self.goal(variation).split("_")[0]}
 
     def success(self, sim, variation, task_vars):
         p = sim.body_pos(f"{self.item_colour}_{self.kind}")

@@ -88,8 +88,6 @@ class _PushTo(Task):
 
 class SweepToDustpanOfSize(_PushTo):
     name = "sweep_to_dustpan_of_size"
-    split = "seen"
-    rlbench_name = "sweep_to_dustpan_of_size"
     description = "sweep the dirt onto the tall or the short dustpan (the fingers sweep; no broom)"
     targets = (("tall_dustpan", 0.05, "grey"), ("short_dustpan", 0.036, "dark"))
     lip = True
@@ -102,8 +100,6 @@ class SweepToDustpanOfSize(_PushTo):
 
 class ReachAndDrag(_PushTo):
     name = "reach_and_drag"
-    split = "seen"
-    rlbench_name = "reach_and_drag"
     description = "drag the cube back toward the robot onto the target of the named colour (no stick)"
     item = "cube"
     item_half = 0.02
