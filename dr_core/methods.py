@@ -27,7 +27,7 @@ from dr_core.predictors import (
     Planner,
     Predictor,
     PredictorError,
-    Recomposer,
+    RetargetBaseline,
     ablation_config,
 )
 from dr_core.prompting import PROMPT_STYLES
@@ -307,6 +307,6 @@ def build_predictor(method: Method, ws: Workspace, planner: Planner | None, *, s
         return ICLPredictor(library, ws.llm(), used, cfg, name=f"icl/{method.ablation}")
     if planner is None:
         raise PredictorError("the recomposer needs a planner: it recomposes the planned skills")
-    return Recomposer(
+    return RetargetBaseline(
         library, planner, retrieval, name=method.name, selection=method.selection, random_seed=random_seed
     )

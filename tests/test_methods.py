@@ -18,7 +18,7 @@ from dr_core.methods import (
     method_names,
     parse_method,
 )
-from dr_core.predictors import ABLATIONS, ICLPredictor, Recomposer
+from dr_core.predictors import ABLATIONS, ICLPredictor, RetargetBaseline
 
 SHIPPED = Path(__file__).resolve().parents[1] / "assets" / "library"
 TASK = "close_drawer"
@@ -113,8 +113,15 @@ def _behaviour(p: Any) -> tuple[Any, ...]:
     planner = type(p.planner).__name__ if p.planner is not None else None
     if isinstance(p, ICLPredictor):
         return (ICLPredictor, p.config, planner, p.library.codec.rotation_rounding)
-    assert isinstance(p, Recomposer)
-    return (Recomposer, p.retrieval, p.selection, p.random_seed, planner, p.library.codec.rotation_rounding)
+    assert isinstance(p, RetargetBaseline)
+    return (
+        RetargetBaseline,
+        p.retrieval,
+        p.selection,
+        p.random_seed,
+        planner,
+        p.library.codec.rotation_rounding,
+    )
 
 
 class _Captured(Exception):
@@ -205,7 +212,7 @@ def test_the_dashboard_and_dr_eval_build_the_same_predictor(name, library, tmp_p
     for shown in _dashboard(library, name, monkeypatch):
         assert _behaviour(shown) == _behaviour(evaluated)
     expected = parse_method(name)
-    assert _behaviour(evaluated)[0] is (ICLPredictor if expected.predictor == "icl" else Recomposer)
+    assert _behaviour(evaluated)[0] is (ICLPredictor if expected.predictor == "icl" else RetargetBaseline)
     if expected.predictor == "recompose":
         assert evaluated.selection == expected.selection
     else:

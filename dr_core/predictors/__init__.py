@@ -13,7 +13,7 @@ from dr_core.predictors.base import (
     plan_source_label,
 )
 from dr_core.predictors.icl import ICLConfig, ICLPredictor, ablation_config
-from dr_core.predictors.recompose import Recomposer
+from dr_core.predictors.retarget import RetargetBaseline
 from dr_core.predictors.selection import ABLATIONS, Ablation
 
 __all__ = [
@@ -28,7 +28,7 @@ __all__ = [
     "Predictor",
     "PredictorError",
     "PredictorQuery",
-    "Recomposer",
+    "RetargetBaseline",
     "SkillLibrary",
     "ablation_config",
     "plan_source_label",

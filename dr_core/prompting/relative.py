@@ -3,7 +3,7 @@
 An absolute action ``[ix, iy, iz, ...]`` asks the model to add a demo's offset to an object's
 voxel, arithmetic a 135M model does not do. In the relative style a demo action's position is
 written as its voxel offset from the skill's *reference*, the point the LLM-free recomposer
-(:mod:`dr_core.predictors.recompose`) moves it relative to:
+(:mod:`dr_core.predictors.retarget`) moves it relative to:
 
 - the anchor object (the target of a two-object skill, else its object) where it stood before
   the segment;

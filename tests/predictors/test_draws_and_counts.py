@@ -7,7 +7,14 @@ from dataclasses import replace
 
 from dr_core.config import RetrievalConfig
 from dr_core.llm import BaseClient, Completion
-from dr_core.predictors import FixedPlanner, ICLConfig, ICLPredictor, PredictorQuery, Recomposer, SkillLibrary
+from dr_core.predictors import (
+    FixedPlanner,
+    ICLConfig,
+    ICLPredictor,
+    PredictorQuery,
+    RetargetBaseline,
+    SkillLibrary,
+)
 from dr_core.predictors.icl import ablation_config, query_draw_seed
 
 
@@ -70,7 +77,7 @@ def test_xicm_prompt_style_is_selectable_for_the_full_method(library, query_obs)
 
 def test_recomposer_trace_counts_its_demos_and_follows_round(library, query_obs):
     rnd = SkillLibrary(demos=library.demos, codec=library.codec.with_rounding("round"))
-    r = Recomposer(
+    r = RetargetBaseline(
         rnd, FixedPlanner(["Reach[red_block]", "Grasp[red_block]"]), RetrievalConfig(k_sim=2, k_cov=1)
     )
     t = r.predict(_q(query_obs)).trace

@@ -1,4 +1,7 @@
-"""The LLM-free recomposer: skill-action pairs from retrieved demos, re-targeted to the query.
+"""The retargeting baseline (``--predictor recompose``, the reports' "recomposer"): skill-action
+pairs from retrieved demos, re-targeted to the query scene with no LLM. The paper's Recompose
+step is the skill-augmented ICL prompt (:mod:`dr_core.predictors.icl`); this is the baseline
+that shows what the LLM adds.
 
 For each planned skill it takes the best matching (skill, action) pair of the retrieved demos
 (same verb and arity; a pair whose previous verb also matches the plan's is preferred, then
@@ -51,7 +54,7 @@ def _object_position(kf: Keyframe, demo: Demo, name: str) -> np.ndarray | None:
     return None if state is None else np.asarray(state.position, dtype=float)
 
 
-class Recomposer:
+class RetargetBaseline:
     """Plan -> dual-library retrieval -> re-targeted skill-action pairs (no LLM)."""
 
     def __init__(

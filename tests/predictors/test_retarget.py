@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from dr_core.predictors import FixedPlanner, PredictorQuery, Recomposer
+from dr_core.predictors import FixedPlanner, PredictorQuery, RetargetBaseline
 
 PLAN = ["Reach[red_block]", "Grasp[red_block]", "Move[red_block, plate]", "Release[red_block]"]
 
 
 def test_object_relative_offsets(library, query_obs):
-    rec = Recomposer(library, FixedPlanner(PLAN))
+    rec = RetargetBaseline(library, FixedPlanner(PLAN))
     d = rec.predict(PredictorQuery(instruction="put the red block on the plate", observation=query_obs))
     assert d.ok and d.trace.skills == tuple(PLAN)
     pos = np.array([library.codec.decode(a)[0] for a in d.actions])
@@ -30,14 +30,14 @@ def test_object_relative_offsets(library, query_obs):
 
 
 def test_missing_skills_are_noted_not_invented(library, query_obs):
-    rec = Recomposer(library, FixedPlanner(["Reach[red_block]", "Pour[red_block, plate]"]))
+    rec = RetargetBaseline(library, FixedPlanner(["Reach[red_block]", "Pour[red_block, plate]"]))
     d = rec.predict(PredictorQuery(instruction="pour", observation=query_obs))
     assert len(d.actions) == 1
     assert any("no demo in the library has a Pour segment" in n for n in d.trace.notes)
 
 
 def test_unknown_object_falls_back_to_relative_motion(library, query_obs):
-    rec = Recomposer(library, FixedPlanner(["Reach[button]", "Press[button]"]))
+    rec = RetargetBaseline(library, FixedPlanner(["Reach[button]", "Press[button]"]))
     d = rec.predict(PredictorQuery(instruction="press", observation=query_obs))
     assert len(d.actions) == 2
     assert any("'button' is not in the scene" in n for n in d.trace.notes)
