@@ -11,10 +11,10 @@ episode's first ``env.step``.
 
 The walk is what a reader follows to get from Run to the step: the call stacks at the
 **seams** of a run, namely the env's construction, each ``env.reset``, the construction of
-each planner and predictor (an object with a ``plan`` or ``predict`` method), the first
-``predict`` and the first ``env.step``. Stacked in time order, each seam's stack adds the
-frames below the part it shares with the previous seam's (a depth-first walk of the tree those
-stacks make), and each new frame names its module. Printed:
+each planner (an object with ``plan(instruction, observation)``) and predictor (one with a
+``predict`` method), the first ``predict`` and the first ``env.step``. Stacked in time order,
+each seam's stack adds the frames below the part it shares with the previous seam's (a
+depth-first walk of the tree those stacks make), and each new frame names its module. Printed:
 
 - ``modules``: the distinct modules of the walk;
 - ``revisited``: modules the walk enters again after leaving them (a climb back up, or a
@@ -27,6 +27,9 @@ stacks make), and each new frame names its module. Printed:
 from __future__ import annotations
 
 import argparse
+import functools
+import inspect
+import itertools
 import shutil
 import sqlite3
 import sys
@@ -57,7 +60,7 @@ def module_of(filename: str) -> str | None:
 @dataclass
 class Seam:
     kind: str  # env, reset, planner, predictor, predict, step
-    stack: tuple[tuple[int, str], ...]  # (frame id, module) from the outermost project frame
+    stack: tuple[tuple[int, str], ...]  # (call number, module) from the outermost project frame
 
 
 @dataclass
@@ -66,11 +69,12 @@ class Tracer:
 
     seams: list[Seam] = field(default_factory=list)
     done: threading.Event = field(default_factory=threading.Event)
-    _stacks: dict[int, list[tuple[int, str]]] = field(default_factory=dict)
-    _root: tuple[tuple[int, str], ...] = ()
+    _stacks: dict[int, list[tuple[int, str, int]]] = field(default_factory=dict)
+    _root: tuple[tuple[int, str, int], ...] = ()
     _predicted: bool = False
+    _calls: itertools.count = field(default_factory=itertools.count)
 
-    def _stack(self) -> list[tuple[int, str]]:
+    def _stack(self) -> list[tuple[int, str, int]]:
         tid = threading.get_ident()
         if tid not in self._stacks:
             # A thread started from a traced one continues the starter's walk.
@@ -84,11 +88,12 @@ class Tracer:
         if mod is None:
             return
         stack = self._stack()
+        # A call is named by its number, not id(frame): a finished frame's id is reused.
         if event == "return":
-            if stack and stack[-1][0] == id(frame):
+            if stack and stack[-1][2] == id(frame):
                 stack.pop()
         else:
-            stack.append((id(frame), mod))
+            stack.append((next(self._calls), mod, id(frame)))
         if threading.current_thread() is threading.main_thread():
             # Where a thread started now begins: the main thread's stack as it is, after
             # returns too (else a thread would start inside a call that has finished).
@@ -97,7 +102,7 @@ class Tracer:
             return
         kind = self._seam(frame)
         if kind:
-            self.seams.append(Seam(kind, tuple(stack)))
+            self.seams.append(Seam(kind, tuple((n, m) for n, m, _ in stack)))
             if kind == "step":
                 self.done.set()
 
@@ -113,7 +118,7 @@ class Tracer:
                 return "env"
             if hasattr(cls, "predict"):
                 return "predictor"
-            if hasattr(cls, "plan"):
+            if _is_planner(cls):
                 return "planner"
         if is_env and name in ("reset", "step"):
             return name
@@ -121,6 +126,19 @@ class Tracer:
             self._predicted = True
             return "predict"
         return None
+
+
+@functools.cache
+def _is_planner(cls: type) -> bool:
+    """A task planner (``plan(instruction, observation)``), not any object with a ``plan``
+    method (the arm's controller has one)."""
+    plan = getattr(cls, "plan", None)
+    if not callable(plan):
+        return False
+    try:
+        return "instruction" in inspect.signature(plan).parameters
+    except (TypeError, ValueError):
+        return False
 
 
 def walk(seams: list[Seam]) -> list[tuple[int, str]]:
