@@ -260,6 +260,26 @@ def build_planner(
     )
 
 
+def build(
+    method: Method,
+    view: Workspace,
+    *,
+    task: str | None = None,
+    episode_seed: int | None = None,
+    variation: int | None = None,
+    plan: Sequence[SkillLabel | str] | None = None,
+    eval_seed: int = 0,
+) -> tuple[Planner, Predictor]:
+    """The planner and the predictor of ``method`` for one episode, on ``view`` (the method's
+    :func:`method_view`): what the dashboard, ``dr rollout`` and ``dr eval`` run.
+
+    ``task``, ``episode_seed`` and ``variation`` name the episode (the oracle plan is its
+    expert's); ``plan`` is a given plan; ``eval_seed`` is the evaluation seed (see
+    :func:`build_predictor`)."""
+    planner = build_planner(method, view, plan=plan, task=task, seed=episode_seed, variation=variation)
+    return planner, build_predictor(method, view, planner, seed=eval_seed)
+
+
 # The embedded SmolLM2 (135M, CPU) reads a compact prompt: the relative style (positions as
 # offsets from each skill's object, prompting/relative.py), which its adapters are trained on
 # (dr train-embedded); and 3 + 1 demos rather than the paper's 17 + 3, whose prompt is about

@@ -116,7 +116,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dr_core.methods import build_planner, build_predictor, parse_method, session_method
+    from dr_core.methods import build, method_view, parse_method, session_method
     from dr_core.skills import parse_plan
 
     cfg = DRConfig.from_cli(args)
@@ -126,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             # The episode's own variation (the one the seed draws when none is given): the
             # oracle plan must be the plan of this episode's instruction.
-            env.reset(seed=args.seed, variation=args.variation)
+            started = env.reset(seed=args.seed, variation=args.variation)
             variation = int(env.get_state().get("variation") or 0)
         except BaseException:
             env.close()
@@ -134,20 +134,20 @@ def run(args: argparse.Namespace) -> int:
         try:
             method = session_method(parse_method(f"{args.predictor}/{args.ablation}"), ws)
             method = replace(method, prompt_style=args.prompt_style)
-            planner = build_planner(
+            _, predictor = build(
                 method,
-                ws,
+                method_view(method, ws),
                 plan=parse_plan(args.plan) if args.plan else None,
                 task=args.task,
-                seed=args.seed,
+                episode_seed=args.seed,
                 variation=variation,
             )
-            predictor = build_predictor(method, ws, planner)
             result = run_episode(
                 env,
                 predictor,
                 seed=args.seed,
                 variation=variation,
+                started=started,
                 max_steps=args.max_steps,
                 requery_every=args.requery_every,
             )

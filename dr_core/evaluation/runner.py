@@ -29,7 +29,7 @@ from dr_core.evaluation.grids import make_grid
 from dr_core.evaluation.protocol import EvalConfig, TestEpisode, load_or_draw_test_episodes
 from dr_core.evaluation.store import HARNESS_ERROR, EpisodeRow, RunStore, record_path
 from dr_core.llm.recording import RECORD_MODES
-from dr_core.methods import Method, build_planner, build_predictor, method_view
+from dr_core.methods import Method, build, method_view
 
 RAY_INSTALL = "pip install 'ray[default]'"
 
@@ -173,8 +173,9 @@ class EpisodeWorker:
         try:
             m = self.methods[unit.method]
             view = self._view(m, unit)
-            planner = build_planner(m, view, task=unit.task, seed=ep.env_seed, variation=ep.variation)
-            predictor = build_predictor(m, view, planner, seed=unit.seed)
+            planner, predictor = build(
+                m, view, task=unit.task, episode_seed=ep.env_seed, variation=ep.variation, eval_seed=unit.seed
+            )
             env = self._env(unit.task, render=m.encoder != "none")
             result = run_episode(
                 env,

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -125,6 +125,7 @@ def run_episode(
     seed: int | None = None,
     variation: int | None = None,
     state: dict[str, Any] | None = None,
+    started: tuple[Sequence[str], Any] | None = None,
     max_steps: int | None = None,
     requery_every: int | None = None,
     stop: threading.Event | None = None,
@@ -134,7 +135,10 @@ def run_episode(
 ) -> EpisodeResult:
     """Run one episode of ``env``'s task with ``predictor``.
 
-    ``state`` resets to a stored initial state (the evaluation replays them); ``stop`` ends the
+    ``state`` resets to a stored initial state (the evaluation replays them); ``started`` is the
+    (instruction variants, observation) of the reset its caller has just made for this episode
+    (a front end that shows the instruction and the scene first), so the env is not reset
+    again; ``stop`` ends the
     episode between steps and discards a decision that returns after it was set (outcome
     ``stopped``), and an env step that raises :class:`EpisodeStopped` ends it at once;
     ``on_step(record, observation)``, ``on_decision`` and ``on_stage(stage, step)`` (see
@@ -147,7 +151,12 @@ def run_episode(
     t0 = time.perf_counter()
     task = env.task
     limit = max_steps if max_steps is not None else getattr(task, "max_steps", 25)
-    descriptions, obs = env.reset(seed=seed, variation=variation, state=state)
+    if started is None:
+        descriptions, obs = env.reset(seed=seed, variation=variation, state=state)
+    elif state is not None:
+        raise DRError("run_episode takes a stored state to reset to, or a started episode, not both")
+    else:
+        descriptions, obs = started
     instruction = descriptions[0] if descriptions else task.description
     if on_stage is not None:
         on_stage("reset", 0)

@@ -365,10 +365,11 @@ class RolloutRunner:
             env = self.ws.make_env(task, env_backend)
         mirrored = hasattr(env, "sim")  # only a MuJoCo scene can be mirrored into the 3D view
         try:
-            # The episode's instruction and variation, known before it runs: the oracle plan
-            # follows the variation, and the tab shows the instruction.
+            # The episode starts here, so its instruction and variation are known before it
+            # runs (the oracle plan follows the variation, and the tab shows the instruction);
+            # the rollout thread continues from this reset.
             say(f"resetting the scene (seed {seed})")
-            descriptions, _ = env.reset(seed=seed, variation=variation)
+            descriptions, first_obs = env.reset(seed=seed, variation=variation)
             variation = int(env.get_state().get("variation") or 0)
             if mirrored:
                 # That reset rendered, so this thread holds the renderer's GL context, and an EGL
@@ -383,8 +384,7 @@ class RolloutRunner:
             choice = f"{predictor}/{ablation or 'sa-icl'}" if predictor in ("icl", "recompose") else predictor
             method = methods.session_method(methods.parse_method(choice), self.ws)
             view = methods.method_view(method, self.ws)
-            planner = methods.build_planner(method, view, task=task, seed=seed, variation=variation)
-            pred = methods.build_predictor(method, view, planner)
+            planner, pred = methods.build(method, view, task=task, episode_seed=seed, variation=variation)
         except DRError:
             env.close()
             raise
@@ -417,8 +417,8 @@ class RolloutRunner:
         if self.server is not None and mirrored:
             say("drawing the scene in the 3D view")
             self._take_view(job)
-            # Posed as the reset left it (the episode's own reset gives the same pose): the
-            # view shows the whole arm before the first decision, not bodies at the origin.
+            # Posed as the episode starts: the view shows the whole arm before the first
+            # decision, not bodies at the origin.
             self._new_scene(job, env.sim.model, env.sim.data)
 
         def on_stage(stage: str, step: int) -> None:
@@ -447,6 +447,7 @@ class RolloutRunner:
                     pred,
                     seed=seed,
                     variation=variation,
+                    started=(descriptions, first_obs),  # the reset above: the episode starts there
                     max_steps=limit,
                     stop=job.stop,
                     on_step=on_step,
