@@ -170,6 +170,18 @@ class EpisodeWorker:
 
         ep = self.episodes[unit.task][unit.episode]
         t0 = time.perf_counter()
+
+        def row(**outcome: Any) -> EpisodeRow:
+            return EpisodeRow(
+                method=unit.method,
+                task=unit.task,
+                episode=unit.episode,
+                seed=unit.seed,
+                env_seed=ep.env_seed,
+                variation=ep.variation,
+                **outcome,
+            )
+
         try:
             m = self.methods[unit.method]
             view = self._view(m, unit)
@@ -189,13 +201,7 @@ class EpisodeWorker:
             trace = result.to_dict()
             trace["metrics"] = self._metrics(view, ep, trace)
         except Exception as e:  # noqa: BLE001 - kept as a row, so one bad episode never ends a run
-            return EpisodeRow(
-                method=unit.method,
-                task=unit.task,
-                episode=unit.episode,
-                seed=unit.seed,
-                env_seed=ep.env_seed,
-                variation=ep.variation,
+            return row(
                 success=False,
                 outcome=HARNESS_ERROR,
                 reason=f"{type(e).__name__}: {e}",
@@ -203,13 +209,7 @@ class EpisodeWorker:
                 wall_s=time.perf_counter() - t0,
                 trace={"traceback": traceback.format_exc()},
             )
-        return EpisodeRow(
-            method=unit.method,
-            task=unit.task,
-            episode=unit.episode,
-            seed=unit.seed,
-            env_seed=ep.env_seed,
-            variation=ep.variation,
+        return row(
             success=result.success,
             outcome=result.outcome,
             reason=result.reason,

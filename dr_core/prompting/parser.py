@@ -52,6 +52,12 @@ class ParseIssue:
     span: tuple[int, int]  # character offsets in the reply
     text: str
 
+    @classmethod
+    def of_reply(cls, kind: str, message: str, reply: str, quoted: int = 0) -> ParseIssue:
+        """An issue of the whole reply (none of it is a list, too many actions): its span is
+        all of it, and it quotes the reply's first ``quoted`` characters."""
+        return cls(kind=kind, message=message, span=(0, len(reply)), text=reply[:quoted])
+
     @property
     def is_error(self) -> bool:
         return self.kind in ERROR_KINDS
@@ -131,12 +137,12 @@ def too_long(reply: str) -> ParseIssue | None:
     """The ``too_long`` error of a reply over :data:`MAX_REPLY_CHARS`, else None."""
     if len(reply) <= MAX_REPLY_CHARS:
         return None
-    return ParseIssue(
-        kind="too_long",
-        message=f"reply is {len(reply):,} characters; the parser reads at most {MAX_REPLY_CHARS:,} "
+    return ParseIssue.of_reply(
+        "too_long",
+        f"reply is {len(reply):,} characters; the parser reads at most {MAX_REPLY_CHARS:,} "
         "(a reply of actions is a few thousand), so none of it was read",
-        span=(0, len(reply)),
-        text=reply[:SHOWN],
+        reply,
+        SHOWN,
     )
 
 
@@ -223,23 +229,17 @@ def parse_actions(
 
     if not actions and not any(i.kind in ("wrong_arity", "not_integer", "out_of_range") for i in issues):
         issues.append(
-            ParseIssue(
-                kind="no_list",
-                message=f"no {grammar.field_list()} list in the reply",
-                span=(0, len(reply)),
-                text=reply[:200],
-            )
+            ParseIssue.of_reply("no_list", f"no {grammar.field_list()} list in the reply", reply, 200)
         )
     if max_actions is not None and len(actions) > max_actions:
         extra = actions[max_actions:]
         actions = actions[:max_actions]
         issues.append(
-            ParseIssue(
-                kind="too_many",
-                message=f"{len(actions) + len(extra)} actions, at most {max_actions} "
-                f"allowed; dropped the last {len(extra)}",
-                span=(0, len(reply)),
-                text="",
+            ParseIssue.of_reply(
+                "too_many",
+                f"{len(actions) + len(extra)} actions, at most {max_actions} allowed; "
+                f"dropped the last {len(extra)}",
+                reply,
             )
         )
     issues.extend(_prose_issues(reply, covered))

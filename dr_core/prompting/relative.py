@@ -233,21 +233,17 @@ def parse_relative(reply: str, plan: Sequence[SkillLabel | str], codec: ActionCo
             issues.append(ParseIssue(kind=read.kind, message=read.message, span=span, text=text))
     if not actions and not issues:
         issues.append(
-            ParseIssue(
-                kind="no_list",
-                message=f"no 'Skill: {grammar.field_list()}' line in the reply",
-                span=(0, len(reply)),
-                text=reply[:200],
+            ParseIssue.of_reply(
+                "no_list", f"no 'Skill: {grammar.field_list()}' line in the reply", reply, 200
             )
         )
     if len(actions) > len(want):
         issues.append(
-            ParseIssue(
-                kind="too_many",
-                message=f"{len(actions)} actions for a {len(want)}-skill plan; "
+            ParseIssue.of_reply(
+                "too_many",
+                f"{len(actions)} actions for a {len(want)}-skill plan; "
                 f"dropped the last {len(actions) - len(want)}",
-                span=(0, len(reply)),
-                text="",
+                reply,
             )
         )
         actions = actions[: len(want)]
