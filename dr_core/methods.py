@@ -30,12 +30,13 @@ from dr_core.predictors import (
     RetargetBaseline,
     ablation_config,
 )
+from dr_core.predictors.selection import RANDOM_SEED
 from dr_core.prompting import PROMPT_STYLES
 from dr_core.skills import SkillLabel
 from dr_core.workspace import PLANNERS, BackendConfig, Workspace
 
 PREDICTORS = ("icl", "recompose")
-RANDOM_SEED_BASE = 42  # X-ICM's random-demo seed for evaluation seed 0
+RANDOM_SEED_BASE = RANDOM_SEED  # evaluation seed s draws the random baseline's demos with 42 + s
 _RETRIEVAL_KEYS = tuple(f.name for f in fields(RetrievalConfig))
 
 

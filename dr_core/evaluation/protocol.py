@@ -21,7 +21,7 @@ import numpy as np
 
 from dr_core.config import DRConfig
 from dr_core.evaluation.exceptions import EvalError
-from dr_core.methods import ABLATIONS, PLANNERS, PREDICTORS
+from dr_core.methods import ABLATIONS, PLANNERS, PREDICTORS, RANDOM_SEED_BASE
 
 EPISODE_SEED_BASE = 10_000  # far from the library builder's demo seeds, so no test scene is a demo's
 
@@ -201,7 +201,7 @@ class EvalConfig:
                 f"object poses jittered by up to ±{self.pose_jitter_mm:g} mm in x and y per seed "
                 "(uniform, drawn per episode and seed)"
             )
-        parts.append("the random baseline's demo draw (seed 42 + s, anew for every query)")
+        parts.append(f"the random baseline's demo draw (seed {RANDOM_SEED_BASE} + s, anew for every query)")
         parts.append("the LLM's sampling seed (decoding is greedy, so only a changed prompt changes a reply)")
         return "; ".join(parts)
 

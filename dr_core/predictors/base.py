@@ -18,6 +18,7 @@ from dr_core.actions import ActionCodec
 from dr_core.config import RetrievalConfig
 from dr_core.data.records import Demo, DiscreteAction
 from dr_core.exceptions import DRError
+from dr_core.predictors.selection import RANDOM_SEED
 from dr_core.retrieval import DualLibraryRetriever, RetrievalResult
 from dr_core.skills import SkillLabel
 
@@ -203,7 +204,7 @@ class SkillLibrary:
         config: RetrievalConfig,
         *,
         selection: str = "dual",
-        seed: int = 42,
+        seed: int = RANDOM_SEED,
         exclude: Collection[str | int] = (),
         pin: Collection[str | int] = (),
     ) -> RetrievalResult:

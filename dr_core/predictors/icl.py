@@ -24,7 +24,7 @@ from dr_core.predictors.base import (
     SkillLibrary,
     planner_details,
 )
-from dr_core.predictors.selection import ABLATIONS, SELECTIONS
+from dr_core.predictors.selection import ABLATIONS, RANDOM_SEED, SELECTIONS
 from dr_core.prompting import (
     PROMPT_STYLES,
     Prompt,
@@ -47,7 +47,7 @@ class ICLConfig:
     selection: Selection = "dual"
     skills: bool = True  # skill-augmented prompt (True) or the X-ICM prompt (False)
     retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
-    random_seed: int = 42
+    random_seed: int = RANDOM_SEED
     sampling_seed: int | None = 0  # the LLM sampler's seed (evaluation seed s samples with seed s)
     max_actions: int = 10
     constrained: bool = True  # force the reply into the action grammar

@@ -37,7 +37,7 @@ from dr_core.predictors.base import (
     SkillLibrary,
     planner_details,
 )
-from dr_core.predictors.selection import SELECTIONS
+from dr_core.predictors.selection import RANDOM_SEED, SELECTIONS
 from dr_core.skills import SkillLabel
 from dr_core.skills.constraints import held_after
 
@@ -65,7 +65,7 @@ class RetargetBaseline:
         name: str = "recompose",
         *,
         selection: str = "dual",
-        random_seed: int = 42,
+        random_seed: int = RANDOM_SEED,
     ):
         self.library = library
         self.planner = planner

@@ -19,6 +19,8 @@ import numpy as np
 from dr_core.exceptions import RetrievalError
 from dr_core.retrieval import DualLibraryRetriever, RetrievalResult
 
+RANDOM_SEED = 42  # X-ICM's seed of the random baseline's demo draw (evaluation seed 0)
+
 SELECTIONS: tuple[str, ...] = ("random", "dynamic", "dual")
 
 
@@ -54,7 +56,7 @@ def select_demos(
     selection: str,
     k_sim: int,
     k_cov: int,
-    seed: int = 42,
+    seed: int = RANDOM_SEED,
     exclude: Collection[str | int] = (),
     pin: Collection[str | int] = (),
 ) -> RetrievalResult:

@@ -3,15 +3,21 @@
 import gradio as gr
 
 from dr_core.config import RetrievalConfig
+from dr_core.llm import embedded as embedded_llm
+from dr_core.llm import registry as llm_registry
 from dr_core.methods import PLANNERS, llm_settings
+from dr_core.perception import registry as encoder_registry
 from dr_core.workspace import BackendConfig
 from ui.access import policy_of
 from ui.context import UIContext
 from ui.errors import ui_handler
 
-LLM_BACKENDS = ["embedded", "llama-cpp", "openai", "transformers"]
-RUNTIMES = ["auto", "llama-cpp", "transformers"]  # the embedded model's (dr_core.llm.embedded.RUNTIMES)
-ENCODERS = ["efficientnet-lite0", "dinov3", "dinov2", "clip", "none"]
+# The dropdowns' choices, from the registries: the LLM backends that answer actions (the VLM
+# backend proposes skill labels), the embedded model's runtimes, and the visual encoders that
+# need no model id ("hf" is any Hugging Face model, named in the model field) or none.
+LLM_BACKENDS = [b for b in llm_registry.BACKENDS if b != "transformers-vlm"]
+RUNTIMES = list(embedded_llm.RUNTIMES)
+ENCODERS = [e for e in encoder_registry.ENCODERS if e != "hf"] + ["none"]
 
 
 def check_model(llm: str, model: str) -> None:
