@@ -42,28 +42,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         action="store_true",
         help="also serve on a public gradio.live link (needs --auth; GRADIO_SHARE=true asks the same)",
     )
-    p.add_argument("--llm", default="embedded", help="embedded, openai or transformers")
-    p.add_argument(
-        "--llm-runtime",
-        default="auto",
-        choices=["auto", "llama-cpp", "transformers"],
-        help="the embedded model's runtime (auto: llama.cpp when installed, else transformers); "
-        "llama.cpp runs in a worker process, so a native crash cannot stop the dashboard",
-    )
-    p.add_argument(
-        "--llm-model",
-        default=None,
-        help="the LLM's model; embedded: tuned (default), untuned, or a dr train-embedded --out folder",
-    )
-    p.add_argument("--llm-base-url", default=None)
-    p.add_argument("--encoder", default="efficientnet-lite0")
-    p.add_argument(
-        "--planner",
-        default="llm",
-        choices=["llm", "expert"],
-        help="llm (default): the planning agent on the LLM; expert: the oracle plan (the "
-        "expert's own labels for each episode, marked 'oracle plan' everywhere)",
-    )
+    from dr_core.cli.backends import add_backend_arguments
+
+    add_backend_arguments(p, replies=False, prompt_style=False)
     return p.parse_args(argv)
 
 
@@ -106,23 +87,15 @@ def main(argv: list[str] | None = None) -> int:
             f"--viser-host {args.viser_host} exposes the 3D view to the network: pass --auth "
             "user:password (or set DR_AUTH), as for --host, or bind 127.0.0.1 and use ssh port forwarding"
         )
+    from dr_core.cli.backends import backends_from_args
     from dr_core.data.paths import default_library_path
     from dr_core.exceptions import DRError
-    from dr_core.methods import llm_settings
-    from dr_core.workspace import BackendConfig, Workspace
+    from dr_core.workspace import Workspace
 
     try:
-        # isolation auto: native runtimes answer from a worker process that may crash on its own.
-        llm = llm_settings(
-            args.llm,
-            model=args.llm_model,
-            base_url=args.llm_base_url,
-            runtime=args.llm_runtime,
-            isolation="auto",
-        )
+        # Native runtimes (llama.cpp) answer from a worker process: a crash cannot stop the dashboard.
         ws = Workspace(
-            args.library or default_library_path(),
-            backends=BackendConfig(llm=llm, encoder=args.encoder, planner=args.planner),
+            args.library or default_library_path(), backends=backends_from_args(args, isolation="auto")
         )
     except DRError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -17,7 +17,7 @@ import json
 import sys
 from pathlib import Path
 
-from dr_core.cli.rollout import add_backend_arguments, backends_from_args
+from dr_core.cli.backends import add_backend_arguments, backends_from_args
 from dr_core.config import DRConfig
 from dr_core.data.paths import default_library_path
 from dr_core.evaluation.exceptions import EvalError

@@ -7,71 +7,12 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+from dr_core.cli.backends import add_backend_arguments, backends_from_args
 from dr_core.config import DRConfig
 from dr_core.data.paths import default_library_path
-from dr_core.methods import ABLATIONS, PLANNERS, PREDICTORS, llm_settings
-from dr_core.prompting import PROMPT_STYLES
+from dr_core.methods import ABLATIONS, PREDICTORS
 from dr_core.rollout import run_episode
-from dr_core.workspace import BackendConfig, Workspace
-
-
-def add_backend_arguments(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("backends")
-    g.add_argument(
-        "--llm", default="embedded", help="embedded (default, offline), llama-cpp, transformers, openai"
-    )
-    g.add_argument(
-        "--llm-model",
-        help="model id or local folder (transformers), .gguf file (llama-cpp), served name (openai); "
-        "embedded: tuned (default, the shipped LoRA adapter), untuned, or a dr train-embedded --out folder",
-    )
-    g.add_argument(
-        "--llm-runtime",
-        default="auto",
-        choices=["auto", "llama-cpp", "transformers"],
-        help="runtime of the embedded model (auto: llama.cpp when installed)",
-    )
-    g.add_argument("--llm-base-url", help="OpenAI-compatible endpoint, e.g. http://127.0.0.1:8000/v1")
-    g.add_argument("--record", type=Path, help="record LLM replies to (or replay them from) this .jsonl file")
-    g.add_argument(
-        "--record-mode",
-        default="auto",
-        choices=["auto", "record", "replay"],
-        help="auto: replay what is recorded, ask the model otherwise; replay: never ask the model",
-    )
-    g.add_argument(
-        "--encoder",
-        default="efficientnet-lite0",
-        help="visual encoder: efficientnet-lite0 (default), dinov3[:PATH], dinov2, clip, none",
-    )
-    g.add_argument(
-        "--planner",
-        default="llm",
-        choices=PLANNERS,
-        help="llm (default): the planning agent on the LLM, with the nearest library demos as "
-        "examples; expert: the ORACLE PLAN, the scripted expert's own labels for this episode "
-        "(an upper bound no real planner has; reports mark it 'oracle plan')",
-    )
-    g.add_argument(
-        "--prompt-style",
-        default=None,
-        choices=PROMPT_STYLES,
-        help="ICL prompt: skill_augmented (the paper, sec. 3.4) or xicm (X-ICM's exact strings: "
-        "its system prompt and ['instruction': l, {obj: [x, y, z]}]>[[...]] lines, no other "
-        "field); default: by ablation (sa-icl skill_augmented, bs/ddl/cdl xicm)",
-    )
-
-
-def backends_from_args(args: argparse.Namespace) -> BackendConfig:
-    llm = llm_settings(
-        args.llm,
-        model=args.llm_model,
-        base_url=args.llm_base_url,
-        runtime=args.llm_runtime,
-        record_path=getattr(args, "record", None),
-        record_mode=args.record_mode,
-    )
-    return BackendConfig(llm=llm, encoder=args.encoder, planner=args.planner)
+from dr_core.workspace import Workspace
 
 
 def register(sub: argparse._SubParsersAction) -> None:
