@@ -124,12 +124,12 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         from dr_core.evaluation.grids import GRIDS
-        from dr_core.prompting import PROMPT_STYLES
+        from dr_core.prompting.icl import check_prompt_style
 
         if self.env not in ENVS:
             raise EvalError(f"unknown env {self.env!r}; valid: {', '.join(ENVS)}")
-        if self.prompt_style is not None and self.prompt_style not in PROMPT_STYLES:
-            raise EvalError(f"unknown prompt style {self.prompt_style!r}; valid: {', '.join(PROMPT_STYLES)}")
+        if self.prompt_style is not None:
+            check_prompt_style(self.prompt_style, EvalError)
         if not (isinstance(self.pose_jitter_mm, int | float) and 0 <= self.pose_jitter_mm <= 20):
             raise EvalError(f"pose_jitter_mm must be a number in 0..20 (mm), got {self.pose_jitter_mm!r}")
         object.__setattr__(self, "tasks", resolve_tasks(self.tasks, self.env))

@@ -26,13 +26,13 @@ from dr_core.predictors.base import (
 )
 from dr_core.predictors.selection import ABLATIONS, RANDOM_SEED, SELECTIONS
 from dr_core.prompting import (
-    PROMPT_STYLES,
     Prompt,
     PromptExample,
     PromptQuery,
     build_prompt,
     parse_actions,
 )
+from dr_core.prompting.icl import check_prompt_style
 from dr_core.prompting.observation import observation_text, scene_voxels
 from dr_core.prompting.parser import ParseResult
 from dr_core.prompting.relative import absolute_actions, longest_reply, parse_relative
@@ -63,10 +63,8 @@ class ICLConfig:
     def __post_init__(self) -> None:
         if self.selection not in SELECTIONS:
             raise PredictorError(f"unknown demo selection {self.selection!r}; valid: {', '.join(SELECTIONS)}")
-        if self.prompt_style is not None and self.prompt_style not in PROMPT_STYLES:
-            raise PredictorError(
-                f"unknown prompt style {self.prompt_style!r}; valid: {', '.join(PROMPT_STYLES)}"
-            )
+        if self.prompt_style is not None:
+            check_prompt_style(self.prompt_style, PredictorError)
         if self.max_actions < 1:
             raise PredictorError(f"max_actions must be >= 1, got {self.max_actions}")
 

@@ -201,6 +201,14 @@ class Prompt:
         }
 
 
+def check_prompt_style(style: str, error: type[Exception] = PromptError) -> str:
+    """``style`` if it is a prompt style, else ``error`` naming the valid ones (each layer
+    raises its own error type with the same message)."""
+    if style not in PROMPT_STYLES:
+        raise error(f"unknown prompt style {style!r}; valid: {', '.join(PROMPT_STYLES)}")
+    return style
+
+
 def _xicm_objects(objects: dict[str, list[int]] | None, what: str) -> dict[str, list[int]]:
     if objects is None:
         raise PromptError(f"{what} has no object voxels; X-ICM's observation needs them")
@@ -252,8 +260,7 @@ def build_prompt(
     style: PromptStyle = "skill_augmented",
 ) -> Prompt:
     """Render the prompt; the same inputs always give the same text."""
-    if style not in PROMPT_STYLES:
-        raise PromptError(f"unknown prompt style {style!r}; valid styles: {', '.join(PROMPT_STYLES)}")
+    check_prompt_style(style)
     with_skills = style != "xicm"
     fmt = {
         "pos_range": f"0-{codec.voxels - 1}",

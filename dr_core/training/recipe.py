@@ -19,7 +19,7 @@ import numpy as np
 from dr_core.actions import ActionCodec
 from dr_core.config import RetrievalConfig
 from dr_core.exceptions import DRError
-from dr_core.prompting.icl import PROMPT_STYLES, PromptExample, PromptQuery, build_prompt
+from dr_core.prompting.icl import PromptExample, PromptQuery, build_prompt, check_prompt_style
 from dr_core.prompting.observation import keyframe_observation_text, scene_voxels
 from dr_core.prompting.relative import demo_steps, step_line
 from dr_core.retrieval import DualLibraryRetriever
@@ -41,8 +41,7 @@ class TrainingRecipe:
     retrieval: dict[str, Any] = field(default_factory=dict)  # other RetrievalConfig fields
 
     def __post_init__(self) -> None:
-        if self.style not in PROMPT_STYLES:
-            raise RecipeError(f"unknown prompt style {self.style!r}; valid: {', '.join(PROMPT_STYLES)}")
+        check_prompt_style(self.style, RecipeError)
         if self.k_sim < 1 or self.k_cov < 0:
             raise RecipeError(f"need k_sim >= 1 and k_cov >= 0, got k_sim={self.k_sim} k_cov={self.k_cov}")
         valid = set(RetrievalConfig.__dataclass_fields__) - {"k_sim", "k_cov"}

@@ -116,5 +116,5 @@ def test_errors(make_demo):
     with pytest.raises(PromptError, match=r"segments \[1\] have no skill label"):
         PromptExample.from_demo(unlabelled, CODEC)
     PromptExample.from_demo(unlabelled, CODEC, require_skills=False)  # fine for the baseline
-    with pytest.raises(PromptError, match="valid styles: skill_augmented, xicm"):
+    with pytest.raises(PromptError, match="valid: skill_augmented, xicm"):
         build_prompt([], PromptQuery(instruction="", observation=""), CODEC, style="fancy")
