@@ -180,6 +180,23 @@ class ClientWrapper:
     def __getattr__(self, item: str) -> Any:
         return getattr(self.inner, item)
 
+    def key(
+        self,
+        messages: Sequence[ChatMessage],
+        settings: GenerationSettings,
+        constraint: OutputConstraint | None,
+    ) -> str:
+        """The request key of this request to the inner client (see :func:`request_key`). The
+        inner client's name and model are read now: a worker that falls back to another runtime
+        renames itself."""
+        return request_key(
+            backend=self.inner.name,
+            model=self.inner.model,
+            messages=check_messages(messages),
+            settings=settings,
+            constraint=constraint,
+        )
+
 
 def decoding_text(clients: Sequence[Any], thread: int | None) -> str:
     """The first of ``clients`` decoding a request of ``thread``, as the dashboard says it

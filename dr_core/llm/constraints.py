@@ -153,6 +153,11 @@ def _strip(text: str) -> str:
     return m.group(1).strip() if m else s
 
 
+def _bracketed(items: Sequence[Node]) -> Node:
+    """``[a, b, ...]``: the items in order, ``,`` or ``, `` between them."""
+    return seq("[", items[0], *[p for i in items[1:] for p in (_SEP, i)], "]")
+
+
 def _upper(upper: Sequence[int]) -> tuple[int, ...]:
     u = tuple(int(x) for x in upper)
     if len(u) != 7 or any(x < 0 for x in u):
@@ -199,8 +204,7 @@ class ActionListConstraint(GrammarConstraint):
         return f"ix, iy, iz in 0..{u[0]}/{u[1]}/{u[2]}, angles in 0..{u[3]}/{u[4]}/{u[5]}, gripper 0..{u[6]}"
 
     def grammar(self) -> Node:
-        ints = [int_range(u) for u in self.upper]
-        action = seq("[", ints[0], *[p for i in ints[1:] for p in (_SEP, i)], "]")
+        action = _bracketed([int_range(u) for u in self.upper])
         more = Rep(seq(_SEP, action), self.min_actions - 1, self.max_actions - 1)
         return seq("[", action, more, "]")
 
@@ -274,8 +278,7 @@ class SkillActionConstraint(GrammarConstraint):
         return [seq(opt("-"), int_range(u)) for u in self.upper[:3]] + [int_range(u) for u in self.upper[3:]]
 
     def _action(self) -> Node:
-        ints = self._ints()
-        return seq("[", ints[0], *[p for i in ints[1:] for p in (_SEP, i)], "]")
+        return _bracketed(self._ints())
 
     def grammar(self) -> Node:
         lines = [seq(f"{s}: ", self._action()) for s in self.skills]

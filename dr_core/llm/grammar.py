@@ -11,7 +11,7 @@ the states that decoding actually visits.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 # -- grammar nodes ------------------------------------------------------------------------------
@@ -124,6 +124,12 @@ def _class_regex(chars: frozenset[str]) -> str:
     if len(chars) == 1:
         c = next(iter(chars))
         return "\\" + c if c in _META else c
+    return _bracket_class(chars, _esc)
+
+
+def _bracket_class(chars: frozenset[str], escape: Callable[[str], str]) -> str:
+    """``[...]`` of ``chars``, each written by ``escape``; runs of three or more consecutive
+    characters become a range (``[0-9]``), which regex and GBNF read alike."""
     cs = sorted(chars)
     out, i = [], 0
     while i < len(cs):
@@ -131,9 +137,9 @@ def _class_regex(chars: frozenset[str]) -> str:
         while j + 1 < len(cs) and ord(cs[j + 1]) == ord(cs[j]) + 1:
             j += 1
         if j - i >= 2:
-            out.append(f"{_esc(cs[i])}-{_esc(cs[j])}")
+            out.append(f"{escape(cs[i])}-{escape(cs[j])}")
         else:
-            out.extend(_esc(c) for c in cs[i : j + 1])
+            out.extend(escape(c) for c in cs[i : j + 1])
         i = j + 1
     return "[" + "".join(out) + "]"
 
@@ -346,17 +352,7 @@ def _gbnf_literal(text: str) -> str:
 def _gbnf_class(chars: frozenset[str]) -> str:
     if len(chars) == 1:
         return _gbnf_literal(next(iter(chars)))
-    cs, out, i = sorted(chars), [], 0
-    while i < len(cs):  # runs of three or more consecutive characters become a range: [0-9]
-        j = i
-        while j + 1 < len(cs) and ord(cs[j + 1]) == ord(cs[j]) + 1:
-            j += 1
-        if j - i >= 2:
-            out.append(f"{_gbnf_class_char(cs[i])}-{_gbnf_class_char(cs[j])}")
-        else:
-            out.extend(_gbnf_class_char(c) for c in cs[i : j + 1])
-        i = j + 1
-    return "[" + "".join(out) + "]"
+    return _bracket_class(chars, _gbnf_class_char)
 
 
 def _gbnf_class_char(c: str) -> str:

@@ -17,8 +17,6 @@ from dr_core.llm.base import (
     ClientWrapper,
     Completion,
     GenerationSettings,
-    check_messages,
-    request_key,
 )
 from dr_core.llm.constraints import OutputConstraint
 from dr_core.llm.exceptions import ConstraintFailedError
@@ -43,13 +41,7 @@ class MemoClient(ClientWrapper):
         settings = settings or GenerationSettings()
         if settings.temperature > 0:
             return self.inner.complete(messages, settings, constraint)
-        key = request_key(
-            backend=self.name,
-            model=self.model,
-            messages=check_messages(messages),
-            settings=replace(settings, seed=None),  # greedy: the seed changes nothing
-            constraint=constraint,
-        )
+        key = self.key(messages, replace(settings, seed=None), constraint)  # greedy: the seed changes nothing
         if key in self._memo:
             self._memo.move_to_end(key)
             self.hits += 1

@@ -25,8 +25,6 @@ from dr_core.llm.base import (
     Completion,
     GenerationSettings,
     LLMClient,
-    check_messages,
-    request_key,
 )
 from dr_core.llm.constraints import OutputConstraint
 from dr_core.llm.exceptions import (
@@ -86,20 +84,6 @@ class RecordingClient(ClientWrapper):
         super().__init__(inner)
         self.store = store if isinstance(store, ReplyStore) else ReplyStore(store)
         self.mode = mode
-
-    def key(
-        self,
-        messages: Sequence[ChatMessage],
-        settings: GenerationSettings | None = None,
-        constraint: OutputConstraint | None = None,
-    ) -> str:
-        return request_key(
-            backend=self.inner.name,
-            model=self.inner.model,
-            messages=check_messages(messages),
-            settings=settings or GenerationSettings(),
-            constraint=constraint,
-        )
 
     def complete(
         self,

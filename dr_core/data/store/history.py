@@ -12,7 +12,7 @@ import re
 import sqlite3
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from dr_core.data.store.connection import StoreBase
@@ -69,6 +69,46 @@ def record_change(
     )
 
 
+def bump_version(c: sqlite3.Connection, demo_id: str, version: int) -> int:
+    """Store ``version + 1`` as the demo's version after a label change; returns it."""
+    c.execute("UPDATE demos SET version = ? WHERE id = ?", (version + 1, demo_id))
+    return version + 1
+
+
+def revisit_change(
+    c: sqlite3.Connection,
+    demo_id: str,
+    row: sqlite3.Row,
+    *,
+    kind: str,
+    old: str | None,
+    new: str | None,
+    label_source: str,
+    source: str,
+    now: float,
+) -> None:
+    """Write ``new`` as the label of history row ``row``'s segment, with ``label_source`` as
+    its source, and record the step from ``old`` as ``kind`` ("undo" or "redo") of that change."""
+    write_label(c, demo_id, row["segment"], new, label_source, now)
+    record_change(c, demo_id, row["segment"], old, new, source, now, f"{kind} of change {row['id']}", kind)
+
+
+def entry_from_row(row: sqlite3.Row) -> LabelHistoryEntry:
+    """The history entry of one ``label_history`` row."""
+    return LabelHistoryEntry(
+        id=row["id"],
+        demo_id=row["demo_id"],
+        segment=row["segment"],
+        old=row["old_label"],
+        new=row["new_label"],
+        source=row["source"],
+        changed_at=row["changed_at"],
+        note=row["note"],
+        kind=row["kind"],
+        undone=bool(row["undone"]),
+    )
+
+
 class LabelHistory(StoreBase):
     """Setting labels, reading their history, undo and redo."""
 
@@ -116,8 +156,7 @@ class LabelHistory(StoreBase):
                 write_label(c, demo_id, seg, new, source, now)
                 record_change(c, demo_id, seg, old, new, source, now, note, "set")
             if changed:
-                version += 1
-                c.execute("UPDATE demos SET version = ? WHERE id = ?", (version, demo_id))
+                version = bump_version(c, demo_id, version)
         return version
 
     def set_label(
@@ -155,36 +194,12 @@ class LabelHistory(StoreBase):
             sql += f" LIMIT {int(limit)}"
         with self._lock:
             rows = self._conn.execute(sql, args).fetchall()
-        return [
-            LabelHistoryEntry(
-                id=r["id"],
-                demo_id=r["demo_id"],
-                segment=r["segment"],
-                old=r["old_label"],
-                new=r["new_label"],
-                source=r["source"],
-                changed_at=r["changed_at"],
-                note=r["note"],
-                kind=r["kind"],
-                undone=bool(r["undone"]),
-            )
-            for r in rows
-        ]
+        return [entry_from_row(r) for r in rows]
 
     @staticmethod
     def _entry(row: sqlite3.Row, demo_id: str, undone: bool) -> LabelHistoryEntry:
-        return LabelHistoryEntry(
-            id=row["id"],
-            demo_id=demo_id,
-            segment=row["segment"],
-            old=row["old_label"],
-            new=row["new_label"],
-            source=row["source"],
-            changed_at=row["changed_at"],
-            note=row["note"],
-            kind="set",
-            undone=undone,
-        )
+        """The ``set`` change an undo or redo acted on, as it stands after it."""
+        return replace(entry_from_row(row), demo_id=demo_id, kind="set", undone=undone)
 
     def undo_last(
         self, demo_id: str, *, source: str = "human", expected_version: int | None = None
@@ -207,22 +222,19 @@ class LabelHistory(StoreBase):
                 "new_label IS ? ORDER BY id DESC LIMIT 1",
                 (demo_id, row["segment"], row["id"], row["old_label"]),
             ).fetchone()
-            write_label(
-                c, demo_id, row["segment"], row["old_label"], prev_source[0] if prev_source else source, now
-            )
-            c.execute("UPDATE label_history SET undone = 1 WHERE id = ?", (row["id"],))
-            record_change(
+            revisit_change(
                 c,
                 demo_id,
-                row["segment"],
-                row["new_label"],
-                row["old_label"],
-                source,
-                now,
-                f"undo of change {row['id']}",
-                "undo",
+                row,
+                kind="undo",
+                old=row["new_label"],
+                new=row["old_label"],
+                label_source=prev_source[0] if prev_source else source,
+                source=source,
+                now=now,
             )
-            c.execute("UPDATE demos SET version = ? WHERE id = ?", (version + 1, demo_id))
+            c.execute("UPDATE label_history SET undone = 1 WHERE id = ?", (row["id"],))
+            bump_version(c, demo_id, version)
         return self._entry(row, demo_id, undone=True)
 
     def redo_last(
@@ -250,19 +262,18 @@ class LabelHistory(StoreBase):
             if newer is not None or m is None:
                 return None
             row = c.execute("SELECT * FROM label_history WHERE id = ?", (int(m.group(1)),)).fetchone()
-            write_label(c, demo_id, row["segment"], row["new_label"], row["source"], now)
-            c.execute("UPDATE label_history SET undone = 0 WHERE id = ?", (row["id"],))
-            c.execute("UPDATE label_history SET undone = 1 WHERE id = ?", (undo_row["id"],))
-            record_change(
+            revisit_change(
                 c,
                 demo_id,
-                row["segment"],
-                row["old_label"],
-                row["new_label"],
-                source,
-                now,
-                f"redo of change {row['id']}",
-                "redo",
+                row,
+                kind="redo",
+                old=row["old_label"],
+                new=row["new_label"],
+                label_source=row["source"],
+                source=source,
+                now=now,
             )
-            c.execute("UPDATE demos SET version = ? WHERE id = ?", (version + 1, demo_id))
+            c.execute("UPDATE label_history SET undone = 0 WHERE id = ?", (row["id"],))
+            c.execute("UPDATE label_history SET undone = 1 WHERE id = ?", (undo_row["id"],))
+            bump_version(c, demo_id, version)
         return self._entry(row, demo_id, undone=False)
