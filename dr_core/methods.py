@@ -234,18 +234,20 @@ def build_planner(
     ws: Workspace,
     *,
     plan: Sequence[SkillLabel | str] | None = None,
+    plan_source: str = "given",
     task: str | None = None,
     seed: int | None = None,
     variation: int | None = None,
 ) -> Planner:
-    """A given plan (the user's edit), the oracle plan (the scripted expert's labels for this
-    episode, variation included), or the planning agent on ``ws``'s LLM.
+    """A given plan (the user's edit; ``plan_source`` says where it came from), the oracle
+    plan (the scripted expert's labels for this episode, variation included), or the planning
+    agent on ``ws``'s LLM.
 
     The planning agent plans any task of any env: its objects come from each query's
     observation, its movable objects from the env's task registry, and its prompt's examples
     from the nearest seen demos of the library."""
     if plan is not None:
-        return FixedPlanner(plan, source="given")
+        return FixedPlanner(plan, source=plan_source)
     if method.planner == "expert":
         if task is None:
             raise PredictorError("the oracle (expert) plan needs the task (and seed) of the episode")
@@ -269,15 +271,18 @@ def build(
     episode_seed: int | None = None,
     variation: int | None = None,
     plan: Sequence[SkillLabel | str] | None = None,
+    plan_source: str = "given",
     eval_seed: int = 0,
 ) -> tuple[Planner, Predictor]:
     """The planner and the predictor of ``method`` for one episode, on ``view`` (the method's
     :func:`method_view`): what the dashboard, ``dr rollout`` and ``dr eval`` run.
 
     ``task``, ``episode_seed`` and ``variation`` name the episode (the oracle plan is its
-    expert's); ``plan`` is a given plan; ``eval_seed`` is the evaluation seed (see
+    expert's); ``plan`` is a given plan (from ``plan_source``); ``eval_seed`` is the evaluation seed (see
     :func:`build_predictor`)."""
-    planner = build_planner(method, view, plan=plan, task=task, seed=episode_seed, variation=variation)
+    planner = build_planner(
+        method, view, plan=plan, plan_source=plan_source, task=task, seed=episode_seed, variation=variation
+    )
     return planner, build_predictor(method, view, planner, seed=eval_seed)
 
 

@@ -568,12 +568,13 @@ def _require_scene(s: RetrievalSession, sel: Selection | None = None) -> None:
 def _predictor(ws: Any, s: RetrievalSession) -> ICLPredictor:
     """The session's method (its ablation with the Settings tab's backends) on the session's
     plan, built by the one factory ``dr eval`` uses."""
-    from dr_core.methods import build_predictor, method_view, session_method
-    from dr_core.predictors import FixedPlanner
+    from dr_core.methods import build, method_view, session_method
 
     method = session_method(s.ablation, ws)
-    planner = FixedPlanner(s.plan or [], source=s.plan_source or "given")
-    return build_predictor(method, method_view(method, ws), planner)
+    _, predictor = build(
+        method, method_view(method, ws), plan=s.plan or [], plan_source=s.plan_source or "given"
+    )
+    return predictor
 
 
 def _query(s: RetrievalSession) -> PredictorQuery:
