@@ -2,7 +2,7 @@
 
 An annotator (the simulator-state ground truth, a VLM, a person) only *proposes* a label for
 each segment; :func:`annotate_demo` then applies the gripper constraints and post-processing of
-:mod:`dr_core.skills.constraints`, so every source of labels obeys the same physics.
+:mod:`dr_core.skills.label_rules`, so every source of labels obeys the same physics.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from typing import Protocol, runtime_checkable
 
 from dr_core.data.records import Demo, Keyframe
 from dr_core.skills import SkillLabel, Vocabulary, clean_labels, default_vocabulary
-from dr_core.skills.constraints import LabelChange
+from dr_core.skills.label_rules import LabelChange
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -26,7 +26,7 @@ Rules, in order, for segment o_{k-1} -> o_k:
    (a retreat); otherwise ``Reach[object nearest to where the gripper ends]``.
 
 :func:`dr_core.annotation.base.annotate_demo` then applies the gripper constraints and
-post-processing of :mod:`dr_core.skills.constraints`.
+post-processing of :mod:`dr_core.skills.label_rules`.
 """
 
 from __future__ import annotations

@@ -39,7 +39,7 @@ from dr_core.predictors.base import (
 )
 from dr_core.predictors.selection import RANDOM_SEED, SELECTIONS
 from dr_core.skills import SkillLabel
-from dr_core.skills.constraints import held_after
+from dr_core.skills.label_rules import held_after
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -28,7 +28,7 @@ from dr_core.actions import ActionCodec
 from dr_core.data.records import Demo, DiscreteAction
 from dr_core.prompting.parser import ParseIssue, ParseResult, too_long
 from dr_core.skills import SkillLabel
-from dr_core.skills.constraints import held_after
+from dr_core.skills.label_rules import held_after
 from dr_core.skills.labels import as_label
 
 PREVIOUS = "previous"  # the reference of a held or missing anchor: the last action's position

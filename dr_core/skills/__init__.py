@@ -1,6 +1,6 @@
 """Atomic skill labels: grammar, vocabulary, gripper constraints and validation."""
 
-from dr_core.skills.constraints import CleanResult, LabelChange, clean_labels, constrain_and_clean
+from dr_core.skills.label_rules import CleanResult, LabelChange, clean_labels, constrain_and_clean
 from dr_core.skills.labels import (
     SkillLabel,
     VerbSpec,

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from dr_core.exceptions import SkillLabelError
-from dr_core.skills.constraints import clean_labels, held_after, held_argument
+from dr_core.skills.label_rules import clean_labels, held_after, held_argument
 from dr_core.skills.labels import SkillLabel, Vocabulary, default_vocabulary
 
 

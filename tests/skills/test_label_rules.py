@@ -81,7 +81,7 @@ def test_length_mismatch_is_explained():
 
 
 def test_held_after_and_held_argument_follow_the_vocabulary():
-    from dr_core.skills.constraints import held_after, held_argument
+    from dr_core.skills.label_rules import held_after, held_argument
 
     parse = SkillLabel.parse
     assert held_after(parse("Grasp[red_block]"), None) == "red_block"
