@@ -44,7 +44,7 @@ class Waypoint:
         return (self.position, self.quat_wxyz, self.gripper_open)
 
 
-class Plan:
+class WaypointPlan:
     """Builds a waypoint list while tracking the current pose and gripper state."""
 
     def __init__(self, gripper_open: bool, yaw: float = 0.0):
@@ -53,7 +53,7 @@ class Plan:
         self.yaw = yaw
         self.position: tuple[float, float, float] | None = None
 
-    def move(self, xyz: Sequence[float], note: str = "", yaw: float | None = None) -> Plan:
+    def move(self, xyz: Sequence[float], note: str = "", yaw: float | None = None) -> WaypointPlan:
         if yaw is not None:
             self.yaw = yaw
         self.position = (float(xyz[0]), float(xyz[1]), float(xyz[2]))
@@ -67,7 +67,7 @@ class Plan:
         )
         return self
 
-    def gripper(self, open_: bool, note: str = "") -> Plan:
+    def gripper(self, open_: bool, note: str = "") -> WaypointPlan:
         if self.position is None:
             raise ValueError("move before the first gripper change")
         if open_ == self.gripper_open:
@@ -79,7 +79,9 @@ class Plan:
         return self
 
     # -- composite skills -------------------------------------------------------------------
-    def pick(self, xy: Sequence[float], grasp_z: float, lift_z: float = CARRY_Z, yaw: float = 0.0) -> Plan:
+    def pick(
+        self, xy: Sequence[float], grasp_z: float, lift_z: float = CARRY_Z, yaw: float = 0.0
+    ) -> WaypointPlan:
         """Above, down, close, lift."""
         x, y = xy[0], xy[1]
         self.move((x, y, max(grasp_z + 0.1, APPROACH_Z)), "approach", yaw=yaw)
@@ -87,7 +89,7 @@ class Plan:
         self.gripper(False, "grasp")
         return self.move((x, y, lift_z), "lift")
 
-    def place(self, xy: Sequence[float], release_z: float, carry_z: float = CARRY_Z) -> Plan:
+    def place(self, xy: Sequence[float], release_z: float, carry_z: float = CARRY_Z) -> WaypointPlan:
         """Over the target at carry height, down, open."""
         self.move((xy[0], xy[1], carry_z), "carry")
         self.move((xy[0], xy[1], release_z), "lower")
@@ -95,7 +97,7 @@ class Plan:
 
     def push(
         self, obj_xy: Sequence[float], obj_half: float, goal_xy: Sequence[float], push_z: float = 0.056
-    ) -> Plan:
+    ) -> WaypointPlan:
         """Closed fingers behind the object, down, push its centre onto ``goal_xy``."""
         o, g = np.asarray(obj_xy[:2], float), np.asarray(goal_xy[:2], float)
         d = (g - o) / max(np.linalg.norm(g - o), 1e-9)
@@ -105,7 +107,7 @@ class Plan:
         self.move((pre[0], pre[1], push_z), "descend")
         return self.move((end[0], end[1], push_z), "push")
 
-    def press(self, xy: Sequence[float], top_z: float, depth: float) -> Plan:
+    def press(self, xy: Sequence[float], top_z: float, depth: float) -> WaypointPlan:
         """Closed fingers above the button, then down by ``depth`` below its top."""
         self.move((xy[0], xy[1], top_z + FINGERTIP_BELOW_SITE + 0.08), "approach")
         return self.move((xy[0], xy[1], top_z - depth + FINGERTIP_BELOW_SITE), "press")

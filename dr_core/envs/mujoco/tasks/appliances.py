@@ -14,7 +14,7 @@ from typing import ClassVar
 import numpy as np
 
 from dr_core.envs.mujoco import props as P
-from dr_core.envs.mujoco.expert import APPROACH_Z, FINGERTIP_BELOW_SITE, PUSHER_HALF, Plan
+from dr_core.envs.mujoco.expert import APPROACH_Z, FINGERTIP_BELOW_SITE, PUSHER_HALF, WaypointPlan
 from dr_core.envs.mujoco.tasks.joint_framework import JointTask, grasp_and_turn
 from dr_core.envs.mujoco.tasks.pick_place_framework import grasp_height
 
@@ -83,7 +83,7 @@ class _CloseDoor(JointTask):
     def expert(self, sim, variation):
         q0 = sim.joint_value(self.joint)
         r = 1.4 * self.half[1]  # 70 % of the door's width from the hinge
-        plan = Plan(False)
+        plan = WaypointPlan(False)
         # The upper finger links push the door's top edge; the hand stays above the door.
         z = self.half[2] + 0.012
         p = self._pusher_at(sim, q0 + 0.25, 0.03, r)
@@ -155,7 +155,7 @@ class _CloseLid(JointTask):
         hinge_x = b[0] + hx
         tip = h + 2 * hx  # the open panel's top
         z = tip - 0.02 + FINGERTIP_BELOW_SITE - 0.02  # fingertips on the panel's upper part
-        plan = Plan(False)
+        plan = WaypointPlan(False)
         plan.move((hinge_x + 0.09, b[1], z + 0.06), "approach")
         plan.move((hinge_x + 0.09, b[1], z), "descend")
         plan.move((hinge_x - 0.03, b[1], z), "push")
@@ -222,7 +222,7 @@ class _Lamp(JointTask):
 
     def expert(self, sim, variation):
         b = sim.body_pos("lamp_button")
-        return Plan(False).press(b[:2], 0.04, depth=0.015).waypoints
+        return WaypointPlan(False).press(b[:2], 0.04, depth=0.015).waypoints
 
 
 class LampOn(_Lamp):

@@ -13,7 +13,7 @@ from dr_core.envs.mujoco.expert import (
     CARRY_Z,
     FINGERTIP_BELOW_SITE,
     PUSHER_HALF,
-    Plan,
+    WaypointPlan,
     grasp_site_z,
 )
 from dr_core.envs.mujoco.tasks.base import Task, sample_layout
@@ -28,7 +28,7 @@ def handle_xy(sim) -> np.ndarray:
     return sim.body_pos("drawer_handle")[:2]
 
 
-def _open_drawer(plan: Plan, sim) -> Plan:
+def _open_drawer(plan: WaypointPlan, sim) -> WaypointPlan:
     h = handle_xy(sim)
     grasp_z = grasp_site_z(O.HANDLE_TOP) + 0.0
     grasp_z = max(grasp_z, O.DRAWER_PANEL_TOP + FINGERTIP_BELOW_SITE + 0.008)
@@ -56,7 +56,7 @@ class OpenDrawer(_Drawer):
     phrasings = ("open the drawer", "pull the drawer open", "slide the drawer out")
 
     def expert(self, sim, variation):
-        return _open_drawer(Plan(True), sim).waypoints
+        return _open_drawer(WaypointPlan(True), sim).waypoints
 
 
 class CloseDrawer(_Drawer):
@@ -75,7 +75,7 @@ class CloseDrawer(_Drawer):
         front = handle_xy(sim)[0] - 0.008  # the panel's front face
         closed_front = c[0] + O.DRAWER_FRONT_X - 0.008
         z = 0.12
-        plan = Plan(False)
+        plan = WaypointPlan(False)
         plan.move((front - PUSHER_HALF - 0.03, c[1], APPROACH_Z + 0.04), "approach")
         plan.move((front - PUSHER_HALF - 0.03, c[1], z), "descend")
         return plan.move((closed_front - PUSHER_HALF + 0.004, c[1], z), "push").waypoints
@@ -104,7 +104,7 @@ class _Buttons(Task):
             if name not in order and self.pressed(sim, name):
                 order.append(name)
 
-    def _press(self, plan: Plan, sim, name: str) -> Plan:
+    def _press(self, plan: WaypointPlan, sim, name: str) -> WaypointPlan:
         return plan.press(sim.body_pos(name)[:2], O.BUTTON_TOP, depth=0.015)
 
 
@@ -129,7 +129,7 @@ class PushButtons(_Buttons):
         )
 
     def expert(self, sim, variation):
-        return self._press(Plan(False), sim, self.target(variation)).waypoints
+        return self._press(WaypointPlan(False), sim, self.target(variation)).waypoints
 
 
 class PushButtonsInOrder(_Buttons):
@@ -159,7 +159,7 @@ class PushButtonsInOrder(_Buttons):
         return list(task_vars.get("press_order", []))[:2] == list(self.sequence(variation))
 
     def expert(self, sim, variation):
-        plan = Plan(False)
+        plan = WaypointPlan(False)
         for name in self.sequence(variation):
             self._press(plan, sim, name)
         return plan.waypoints
@@ -211,7 +211,7 @@ class CloseBox(JointTask):
     def expert(self, sim, variation):
         b = sim.body_pos("box")
         z = 0.2
-        plan = Plan(False)
+        plan = WaypointPlan(False)
         plan.move((b[0] + 0.15, b[1], z + 0.06), "approach")
         plan.move((b[0] + 0.15, b[1], z), "descend")
         return plan.move((b[0] - 0.03, b[1], z), "push").waypoints
@@ -244,7 +244,7 @@ class PutItemInDrawer(_Drawer):
         return bool(inside and p[2] < 0.07 and not sim.touching_fingers("red_block"))
 
     def expert(self, sim, variation):
-        plan = _open_drawer(Plan(True), sim)
+        plan = _open_drawer(WaypointPlan(True), sim)
         h = handle_xy(sim)
         plan.move((h[0] - PULL, h[1], CARRY_Z), "retreat")  # clear the handle before moving on
         b = sim.body_pos("red_block")

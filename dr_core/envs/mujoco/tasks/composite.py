@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from dr_core.envs.mujoco import props as P
-from dr_core.envs.mujoco.expert import CARRY_Z, Plan
+from dr_core.envs.mujoco.expert import CARRY_Z, WaypointPlan
 from dr_core.envs.mujoco.tasks.base import Task, sample_layout
 from dr_core.envs.mujoco.tasks.pick_place_framework import Item, draw_style, pick, put
 
@@ -69,7 +69,7 @@ class TakeUsbOutOfComputer(_Styled):
         return bool(sim.body_pos("usb")[2] - self.usb.half > self.TOP + self.PORT_H + 0.04)
 
     def expert(self, sim, variation):
-        plan = Plan(True)
+        plan = WaypointPlan(True)
         pick(plan, sim, self.usb, self.style, self.TOP + self.PORT_H, CARRY_Z)
         return plan.waypoints
 
@@ -111,7 +111,7 @@ class TakeLidOffSaucepan(_Styled):
         )
 
     def expert(self, sim, variation):
-        plan = Plan(True)
+        plan = WaypointPlan(True)
         p = sim.body_pos("saucepan_lid")
         knob = Item("saucepan_lid", "box", (0.01, 0.01, 0.065), "dark")  # top of the knob = centre + 0.065
         pick(plan, sim, knob, self.style, p[2] + 0.005, CARRY_Z)
@@ -160,7 +160,7 @@ class TakePlateOffColoredDishRack(_Styled):
         return bool(away and p[2] < 0.07 and not sim.touching_fingers("plate"))
 
     def expert(self, sim, variation):
-        plan = Plan(True)
+        plan = WaypointPlan(True)
         held = pick(plan, sim, self.plate, self.style, self.BASE + 0.035, 0.3)
         put(plan, self.style["spot"], 0.0, held, {**self.style, "drop": False, "gap": 0.02}, 0.3)
         return plan.waypoints
@@ -216,7 +216,7 @@ class BasketballInHoop(_Styled):
         return bool(task_vars.get("scored"))
 
     def expert(self, sim, variation):
-        plan = Plan(True)
+        plan = WaypointPlan(True)
         pick(plan, sim, self.ball, self.style, 0.0, 0.34)
         c = sim.body_pos("hoop")
         put(plan, c[:2], 0.0, 0.0, {"drop": True}, 0.34)
@@ -273,7 +273,7 @@ class BeatTheBuzz(_Styled):
         )
 
     def expert(self, sim, variation):
-        plan = Plan(True)
+        plan = WaypointPlan(True)
         cz = 0.23
         held = pick(plan, sim, self.wand, self.style, 0.0, cz)
         c = sim.body_pos("buzz_wire")
@@ -313,7 +313,7 @@ class UnplugCharger(_Styled):
         return bool(c[0] - p[0] > 0.11 and not sim.touching_fingers("charger"))
 
     def expert(self, sim, variation):
-        plan = Plan(True)
+        plan = WaypointPlan(True)
         p = sim.body_pos("charger")
         gz = max(p[2] + self.charger.half - 0.005, 0.055)
         if self.style.get("reach", 2) == 2:

@@ -14,7 +14,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from dr_core.envs.exceptions import EnvError
-from dr_core.envs.mujoco.expert import Plan, Waypoint
+from dr_core.envs.mujoco.expert import Waypoint, WaypointPlan
 from dr_core.envs.mujoco.tasks.base import Task
 
 Region = tuple[tuple[float, float], tuple[float, float]]  # (x0, x1), (y0, y1)
@@ -63,7 +63,7 @@ class JointTask(Task):
 
 def grasp_and_turn(xy: Sequence[float], z: float, approach_z: float, yaw: float) -> list[Waypoint]:
     """The expert of a knob or tap: approach above it, descend, grasp, turn to ``yaw``, let go."""
-    plan = Plan(True)
+    plan = WaypointPlan(True)
     plan.move((xy[0], xy[1], approach_z), "approach", yaw=0.0)
     plan.move((xy[0], xy[1], z), "descend")
     plan.gripper(False, "grasp")

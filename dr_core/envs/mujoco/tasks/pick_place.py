@@ -8,7 +8,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from dr_core.envs.mujoco import objects as O
-from dr_core.envs.mujoco.expert import CARRY_Z, Plan, Waypoint, grasp_site_z
+from dr_core.envs.mujoco.expert import CARRY_Z, Waypoint, WaypointPlan, grasp_site_z
 from dr_core.envs.mujoco.tasks.base import Task, inside_xy, resting_on, sample_layout
 
 BLOCK_R, CUP_R = 0.035, 0.035  # footprint radii for layout (object + finger clearance)
@@ -24,12 +24,14 @@ def _held_offset(kind: str) -> float:
     return grasp_site_z(top)
 
 
-def _pick(plan: Plan, sim: Any, name: str, kind: str, lift_z: float = CARRY_Z) -> Plan:
+def _pick(plan: WaypointPlan, sim: Any, name: str, kind: str, lift_z: float = CARRY_Z) -> WaypointPlan:
     p = sim.body_pos(name)
     return plan.pick(p[:2], grasp_site_z(p[2] + _half(kind)), lift_z=lift_z)
 
 
-def _place_on(plan: Plan, kind: str, xy: Any, surface_z: float, carry_z: float = CARRY_Z) -> Plan:
+def _place_on(
+    plan: WaypointPlan, kind: str, xy: Any, surface_z: float, carry_z: float = CARRY_Z
+) -> WaypointPlan:
     return plan.place(xy, surface_z + 0.008 + _held_offset(kind), carry_z=carry_z)
 
 
@@ -80,7 +82,7 @@ class PickAndLift(_ColourTask):
         return bool(sim.body_pos(name)[2] > 0.12 and sim.touching_fingers(name))
 
     def expert(self, sim, variation) -> list[Waypoint]:
-        return _pick(Plan(True), sim, self.item(variation), self.kind).waypoints
+        return _pick(WaypointPlan(True), sim, self.item(variation), self.kind).waypoints
 
 
 class PickUpCup(PickAndLift):
@@ -141,7 +143,7 @@ class _PutIn(_ColourTask):
         return inside_xy(p, c, half) and resting_on(sim, name, _half(self.kind), self.surface_z(), tol=0.015)
 
     def expert(self, sim, variation):
-        plan = _pick(Plan(True), sim, self.item(variation), self.kind, lift_z=self.carry_z())
+        plan = _pick(WaypointPlan(True), sim, self.item(variation), self.kind, lift_z=self.carry_z())
         return _place_on(
             plan, self.kind, sim.body_pos(self.receptacle)[:2], self.surface_z(), self.carry_z()
         ).waypoints
@@ -206,7 +208,7 @@ class PutTwoBlocksInBin(_PutIn):
         )
 
     def expert(self, sim, variation):
-        plan = Plan(True)
+        plan = WaypointPlan(True)
         for i, name in enumerate(self.order(variation)):
             _pick(plan, sim, name, "block")
             # The second block lands on the first or beside it: release higher.
@@ -261,7 +263,7 @@ class StackBlocks(_ColourTask):
 
     def expert(self, sim, variation):
         top, bottom = self.pair(variation)
-        plan = _pick(Plan(True), sim, top, self.kind, lift_z=CARRY_Z + self.lift)
+        plan = _pick(WaypointPlan(True), sim, top, self.kind, lift_z=CARRY_Z + self.lift)
         pb = sim.body_pos(bottom)
         carry_z = CARRY_Z + self.lift
         return _place_on(plan, self.kind, pb[:2], pb[2] + _half(self.kind), carry_z=carry_z).waypoints
@@ -328,7 +330,9 @@ class SlideBlockToColorTarget(_ColourTask):
         item = f"{self.item_colour}_{self.kind}"
         half = O.BLOCK_HALF if self.kind == "block" else O.CUP_RADIUS
         return (
-            Plan(False).push(sim.body_pos(item)[:2], half, sim.body_pos(self.goal(variation))[:2]).waypoints
+            WaypointPlan(False)
+            .push(sim.body_pos(item)[:2], half, sim.body_pos(self.goal(variation))[:2])
+            .waypoints
         )
 
 

@@ -23,7 +23,7 @@ import numpy as np
 from dr_core.envs.exceptions import EnvError
 from dr_core.envs.mujoco import objects as O
 from dr_core.envs.mujoco import props as P
-from dr_core.envs.mujoco.expert import APPROACH_Z, CARRY_Z, FINGERTIP_BELOW_SITE, Plan
+from dr_core.envs.mujoco.expert import APPROACH_Z, CARRY_Z, FINGERTIP_BELOW_SITE, WaypointPlan
 from dr_core.envs.mujoco.tasks.base import REGION_X, REGION_Y, Task, sample_layout
 
 FINGER_CLEAR = 0.005  # fingertips this far above a support surface at the grasp
@@ -242,7 +242,7 @@ def _clear_descent(sim: Any, item: Item, grasp: Sequence[float], yaw: float) -> 
 
 
 def pick(
-    plan: Plan,
+    plan: WaypointPlan,
     sim: Any,
     item: Item,
     style: dict[str, Any],
@@ -272,14 +272,14 @@ def pick(
 
 
 def put(
-    plan: Plan,
+    plan: WaypointPlan,
     xy: Sequence[float],
     surface: float,
     held: float,
     style: dict[str, Any],
     carry_z: float,
     release_above: float | None = None,
-) -> Plan:
+) -> WaypointPlan:
     """Carry over ``xy``, then lower onto ``surface`` (or to ``release_above`` it) and let go;
     with ``style['drop']`` let go from the carry height."""
     plan.move((xy[0], xy[1], carry_z), "carry")
@@ -408,7 +408,7 @@ class PickPlace(Task):
         return 0.0
 
     def expert(self, sim, variation):
-        plan = Plan(True)
+        plan = WaypointPlan(True)
         cz = self.carry_z()
         for n, (item, site, k) in enumerate(self.placements(variation)):
             if n:  # up and clear of the placed item before heading for the next

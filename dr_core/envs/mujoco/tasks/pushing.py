@@ -12,7 +12,7 @@ import numpy as np
 
 from dr_core.envs.mujoco import objects as O
 from dr_core.envs.mujoco import props as P
-from dr_core.envs.mujoco.expert import Plan
+from dr_core.envs.mujoco.expert import WaypointPlan
 from dr_core.envs.mujoco.tasks.base import Task, inside_xy, sample_layout
 
 
@@ -80,7 +80,7 @@ class _PushTo(Task):
 
     def expert(self, sim, variation):
         return (
-            Plan(False)
+            WaypointPlan(False)
             .push(sim.body_pos(self.item)[:2], self.item_half, sim.body_pos(self.goal(variation))[:2])
             .waypoints
         )
