@@ -2,7 +2,7 @@
 
 The engine; the folders follow the method:
 
-- decompose: ``keyframes``, ``skills`` (grammar, vocabulary, constraints), ``annotation``
+- decompose: ``keyframes``, ``skills`` (grammar, vocabulary, label rules), ``annotation``
   (ground-truth and VLM annotators), ``data`` (records and the library store);
 - retrieve: ``planning`` (the planning agent), ``perception`` (visual encoders),
   ``retrieval`` (the dynamic and coverage-aware libraries);
