@@ -13,6 +13,7 @@ S_hat is S* by construction (match 1.0), which isolates retrieval from planning.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Collection, Sequence
 from dataclasses import replace
 from typing import Any
@@ -23,7 +24,8 @@ from dr_core.evaluation.grids import make_grid
 from dr_core.evaluation.protocol import EvalConfig, draw_test_episodes
 from dr_core.evaluation.report import task_level
 from dr_core.methods import RANDOM_SEED_BASE, Method, build_planner
-from dr_core.retrieval import DualLibraryRetriever, coverage_tokens
+from dr_core.predictors.selection import select_demos
+from dr_core.retrieval import coverage_tokens
 
 
 def verb_edit_distance(a: Sequence[Any], b: Sequence[Any]) -> int:
@@ -122,9 +124,7 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
     library = ws.skill_library()
     configs = _configurations(config)
     retrievers = {
-        c["name"]: DualLibraryRetriever.from_demos(
-            demos, library.features, replace(config.dr_config.retrieval, k_sim=c["k_sim"], k_cov=c["k_cov"])
-        )
+        c["name"]: library.retriever(replace(config.dr_config.retrieval, k_sim=c["k_sim"], k_cov=c["k_cov"]))
         for c in configs
     }
     demo_plans = [tuple(str(s) for s in d.skills if s is not None) for d in demos]
@@ -166,32 +166,22 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
                 match_random.append(float(np.mean([p == expert_text for p in demo_plans])))
                 feature = library.query_feature(obs)
                 for c in configs:
-                    n = c["k_sim"] + c["k_cov"]
                     r = retrievers[c["name"]]
-                    if c["selection"] == "dynamic":
-                        chosen = r.retrieve(plan, feature, k_sim=n, k_cov=0).indices
-                    elif c["selection"] == "dual":
-                        result = r.retrieve(plan, feature)
-                        chosen = result.indices
-                        cov[c["name"]].append(_coverage_stats(result, demos, r.weights))
-                    else:
-                        chosen = None
-                    draws = [
-                        _recall(
-                            target,
-                            demos,
-                            list(
-                                np.random.default_rng(RANDOM_SEED_BASE + s).choice(
-                                    len(demos), size=min(n, len(demos)), replace=False
-                                )
-                            ),
-                        )
-                        for s in range(config.seeds)
-                    ]
-                    rnd[c["name"]].append(float(np.mean(draws)))
-                    rec[c["name"]].append(
-                        rnd[c["name"]][-1] if chosen is None else _recall(target, demos, chosen)
+                    # The predictors' own switch of the component ablations.
+                    pick = functools.partial(
+                        select_demos, r, plan, feature, k_sim=c["k_sim"], k_cov=c["k_cov"]
                     )
+                    # The random baseline's expected recall: its draw under each evaluation seed.
+                    seeds = [RANDOM_SEED_BASE + s for s in range(config.seeds)]
+                    draws = [pick(selection="random", seed=s).indices for s in seeds]
+                    rnd[c["name"]].append(float(np.mean([_recall(target, demos, list(d)) for d in draws])))
+                    if c["selection"] == "random":
+                        rec[c["name"]].append(rnd[c["name"]][-1])
+                        continue
+                    result = pick(selection=c["selection"])
+                    rec[c["name"]].append(_recall(target, demos, list(result.indices)))
+                    if c["selection"] == "dual":
+                        cov[c["name"]].append(_coverage_stats(result, demos, r.weights))
         except Exception as e:  # noqa: BLE001 - one broken task must not lose the others
             skipped[task] = f"{type(e).__name__}: {e}"
             continue
