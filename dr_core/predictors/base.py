@@ -18,7 +18,7 @@ from dr_core.actions import ActionCodec
 from dr_core.config import RetrievalConfig
 from dr_core.data.records import Demo, DiscreteAction
 from dr_core.exceptions import DRError
-from dr_core.predictors.selection import RANDOM_SEED
+from dr_core.predictors.selection import RANDOM_SEED, select_demos
 from dr_core.retrieval import DualLibraryRetriever, RetrievalResult
 from dr_core.skills import SkillLabel
 
@@ -210,8 +210,6 @@ class SkillLibrary:
     ) -> RetrievalResult:
         """The demos for a plan and a query observation, by one of the component ablations'
         selections (see :mod:`dr_core.predictors.selection`)."""
-        from dr_core.predictors.selection import select_demos
-
         return select_demos(
             self.retriever(config),
             plan,
