@@ -57,7 +57,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dr_core.methods import build, method_view, parse_method, session_method
+    from dr_core.methods import Method, build, method_view, session_method
     from dr_core.skills import parse_plan
 
     cfg = DRConfig.from_cli(args)
@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
             env.close()
             raise
         try:
-            method = session_method(parse_method(f"{args.predictor}/{args.ablation}"), ws)
+            method = session_method(Method(predictor=args.predictor, ablation=args.ablation), ws)
             method = replace(method, prompt_style=args.prompt_style)
             _, predictor = build(
                 method,

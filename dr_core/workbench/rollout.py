@@ -381,8 +381,11 @@ class RolloutRunner:
             from dr_core import methods
 
             say(f"building the predictor {predictor}")
-            choice = f"{predictor}/{ablation or 'sa-icl'}" if predictor in ("icl", "recompose") else predictor
-            method = methods.session_method(methods.parse_method(choice), self.ws)
+            if predictor in methods.PREDICTORS:
+                chosen = methods.Method(predictor=predictor, ablation=ablation or "sa-icl")
+            else:
+                chosen = methods.parse_method(predictor)
+            method = methods.session_method(chosen, self.ws)
             view = methods.method_view(method, self.ws)
             planner, pred = methods.build(method, view, task=task, episode_seed=seed, variation=variation)
         except DRError:
