@@ -53,24 +53,24 @@ def non_ascii_digit(text: str, offset: int = 0) -> str | None:
     return None
 
 
-def _check_upper(upper: Sequence[int]) -> tuple[int, ...]:
+def check_upper(upper: Sequence[int], error: type[Exception] = ConfigError) -> tuple[int, ...]:
+    """``upper`` (a codec's largest value per field) as 7 ints, else ``error`` saying what it
+    must be (each layer raises its own error type with the same message)."""
     u = tuple(int(x) for x in upper)
     if len(u) != len(ACTION_FIELDS) or any(x < 0 for x in u):
-        raise ConfigError(
-            f"upper must be {len(ACTION_FIELDS)} non-negative ints (ActionCodec.upper), got {u}"
-        )
+        raise error(f"upper must be {len(ACTION_FIELDS)} non-negative ints (ActionCodec.upper), got {u}")
     return u
 
 
 def action_bounds(upper: Sequence[int]) -> tuple[tuple[int, int], ...]:
     """Valid range of each of an absolute action's 7 ints: ``0..upper``."""
-    return tuple((0, hi) for hi in _check_upper(upper))
+    return tuple((0, hi) for hi in check_upper(upper))
 
 
 def step_bounds(upper: Sequence[int]) -> tuple[tuple[int, int], ...]:
     """Valid range of each of a relative step's 7 ints: the position's offsets in
     ``-upper..upper`` (V-1 voxels either way), then the absolute bins."""
-    u = _check_upper(upper)
+    u = check_upper(upper)
     return tuple((-hi, hi) for hi in u[:3]) + tuple((0, hi) for hi in u[3:])
 
 
@@ -162,13 +162,13 @@ class ActionGrammar:
     def for_actions(cls, upper: Sequence[int]) -> ActionGrammar:
         """The absolute action ``[ix, iy, iz, iroll, ipitch, iyaw, gripper]`` of a codec's
         ``upper``."""
-        return _for_actions(_check_upper(upper))
+        return _for_actions(check_upper(upper))
 
     @classmethod
     def for_steps(cls, upper: Sequence[int]) -> ActionGrammar:
         """The relative step ``[dx, dy, dz, iroll, ipitch, iyaw, gripper]`` of a codec's
         ``upper``."""
-        return _for_steps(_check_upper(upper))
+        return _for_steps(check_upper(upper))
 
     @property
     def arity(self) -> int:

@@ -26,7 +26,7 @@ from collections.abc import Collection, Sequence
 from functools import cached_property
 from typing import Any, Protocol, runtime_checkable
 
-from dr_core.action_text import ActionGrammar
+from dr_core.action_text import ActionGrammar, check_upper
 from dr_core.exceptions import SkillLabelError
 from dr_core.llm.exceptions import ConstraintViolation, LLMConfigError
 from dr_core.llm.grammar import Automaton, Node, Rep, alt, int_range, opt, seq, to_gbnf, to_regex
@@ -158,13 +158,6 @@ def _bracketed(items: Sequence[Node]) -> Node:
     return seq("[", items[0], *[p for i in items[1:] for p in (_SEP, i)], "]")
 
 
-def _upper(upper: Sequence[int]) -> tuple[int, ...]:
-    u = tuple(int(x) for x in upper)
-    if len(u) != 7 or any(x < 0 for x in u):
-        raise LLMConfigError(f"upper must be 7 non-negative ints (ActionCodec.upper), got {u}")
-    return u
-
-
 class ActionListConstraint(GrammarConstraint):
     """Replies like ``[[50, 20, 30, 36, 18, 36, 1], [...]]``: 1..max_actions lists of 7 ints,
     each int within its bin range ``0..upper`` (the codec's ``ActionCodec.upper``; on the
@@ -184,7 +177,7 @@ class ActionListConstraint(GrammarConstraint):
         min_actions: int = 1,
         lenient: bool = True,
     ):
-        self.upper = _upper(upper)
+        self.upper = check_upper(upper, LLMConfigError)
         self.action_grammar = ActionGrammar.for_actions(self.upper)
         if not 1 <= min_actions <= max_actions:
             raise LLMConfigError(
@@ -266,7 +259,7 @@ class SkillActionConstraint(GrammarConstraint):
             raise LLMConfigError("a skill-action reply needs at least one plan skill")
         if any(("\n" in s or ":" in s) for s in self.skills):
             raise LLMConfigError(f"skill labels cannot hold ':' or a newline: {self.skills}")
-        self.upper = _upper(upper)
+        self.upper = check_upper(upper, LLMConfigError)
         self.step_grammar = ActionGrammar.for_steps(self.upper)
         self.description = (
             f"{len(self.skills)} lines, one per plan skill in order, each 'Skill: [dx, dy, dz, iroll, "
