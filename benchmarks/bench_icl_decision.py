@@ -35,8 +35,8 @@ from dr_core.llm import Completion  # noqa: E402
 from dr_core.llm.llama_cpp_local import FAST_GREEDY_ENV  # noqa: E402
 from dr_core.llm.logprobs import MAX_TOP_LOGPROBS, LogprobsClient  # noqa: E402
 from dr_core.methods import METHODS, build_planner, build_predictor, method_view  # noqa: E402
-from dr_core.planning.agent import llm_call  # noqa: E402
-from dr_core.predictors import PredictorQuery  # noqa: E402
+from dr_core.recompose.predictors import PredictorQuery  # noqa: E402
+from dr_core.retrieve.planner.agent import llm_call  # noqa: E402
 from dr_core.workspace import BackendConfig, Workspace  # noqa: E402
 
 TASKS = "put_rubbish_in_bin,close_fridge,phone_on_base,take_lid_off_saucepan"

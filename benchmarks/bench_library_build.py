@@ -15,8 +15,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from dr_core.cli.build_library import build_library
 from dr_core.data.store import load_library
+from dr_core.decompose.build import build_library
 
 
 def main() -> None:

@@ -133,7 +133,7 @@ PLANNER_TASKS = [
 
 def planner_validity(llm: EmbeddedLLM) -> dict:
     """Valid plans (grammar + scene objects) from the planning agent, with and without the grammar."""
-    from dr_core.planning import PlanningAgent, PlanningError, SceneState
+    from dr_core.retrieve.planner import PlanningAgent, PlanningError, SceneState
 
     out = {}
     for constrained in (False, True):

@@ -34,10 +34,10 @@ def main() -> None:
     p.add_argument("--only", choices=("all", "cpu"), default="all", help="cpu: only the CPU bombs")
     args = p.parse_args()
 
+    from dr_core.decompose.importers import RLBenchImportConfig, find_episodes
+    from dr_core.decompose.importers.rlbench_pickle import safe_loads
+    from dr_core.decompose.importers.sandbox import ImportSandbox, SandboxLimits
     from dr_core.exceptions import DRError
-    from dr_core.importers import RLBenchImportConfig, find_episodes
-    from dr_core.importers.rlbench_pickle import safe_loads
-    from dr_core.importers.sandbox import ImportSandbox, SandboxLimits
     from tests.rlbench_fixture import write_episode
     from tests.security.payloads import BOMBS, CHILD_ONLY, CPU_BOMBS
 

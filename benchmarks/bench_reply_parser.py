@@ -50,9 +50,9 @@ def main() -> None:
     args = p.parse_args()
 
     from dr_core.actions import ActionCodec
-    from dr_core.prompting import parse_actions
-    from dr_core.prompting.parser import MAX_REPLY_CHARS
-    from dr_core.prompting.relative import parse_relative
+    from dr_core.recompose.prompting import parse_actions
+    from dr_core.recompose.prompting.parser import MAX_REPLY_CHARS
+    from dr_core.recompose.prompting.relative import parse_relative
 
     codec = ActionCodec.rlbench()
     print(f"size cap: {MAX_REPLY_CHARS:,} characters; best of {args.repeat} runs")

@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from dr_core.config import RetrievalConfig
-from dr_core.retrieval import DualLibraryRetriever
+from dr_core.retrieve import DualLibraryRetriever
 
 # Skill templates in the style of the seen tasks; objects vary, verbs make the structure.
 TEMPLATES = [

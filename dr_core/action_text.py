@@ -5,7 +5,7 @@ Two list grammars are written by the LLM and checked here:
 - an absolute action ``[ix, iy, iz, iroll, ipitch, iyaw, gripper]``, every value a bin in
   ``0..upper`` (:attr:`dr_core.actions.ActionCodec.upper`);
 - a relative step ``[dx, dy, dz, iroll, ipitch, iyaw, gripper]`` (the ``relative`` prompt
-  style, :mod:`dr_core.prompting.relative`): the position is a signed voxel offset within
+  style, :mod:`dr_core.recompose.prompting.relative`): the position is a signed voxel offset within
   ``-upper..upper``, the rest are bins as in an absolute action.
 
 The ranges always come from the codec in use (the library's, the env's or the config's): there

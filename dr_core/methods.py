@@ -2,7 +2,7 @@
 
 A :class:`Method` names everything that makes a predictor: the predictor (the paper's ICL
 predictor or the LLM-free recomposer), its ablation (a row of the component table in
-:mod:`dr_core.predictors.selection`), the planner, the LLM, the visual encoder, retrieval
+:mod:`dr_core.retrieve.selection`), the planner, the LLM, the visual encoder, retrieval
 overrides, the prompt style and the rotation rounding. Every front end parses its choices into
 one (:func:`parse_method`, the registry :data:`METHODS`), derives a workspace view with its
 settings (:func:`method_view`) and builds its planner and predictor with :func:`build_planner`
@@ -18,8 +18,9 @@ from typing import Any
 
 from dr_core.actions import ROTATION_ROUNDINGS
 from dr_core.config import DRConfig, RetrievalConfig
+from dr_core.decompose.skills import SkillLabel
 from dr_core.exceptions import ConfigError
-from dr_core.predictors import (
+from dr_core.recompose.predictors import (
     ABLATIONS,
     FixedPlanner,
     ICLConfig,
@@ -30,9 +31,8 @@ from dr_core.predictors import (
     RetargetBaseline,
     ablation_config,
 )
-from dr_core.predictors.selection import RANDOM_SEED
-from dr_core.prompting import PROMPT_STYLES
-from dr_core.skills import SkillLabel
+from dr_core.recompose.prompting import PROMPT_STYLES
+from dr_core.retrieve.selection import RANDOM_SEED
 from dr_core.workspace import PLANNERS, BackendConfig, Workspace
 
 PREDICTORS = ("icl", "recompose")
@@ -252,7 +252,7 @@ def build_planner(
         if task is None:
             raise PredictorError("the oracle (expert) plan needs the task (and seed) of the episode")
         return FixedPlanner(ws.expert_plan(task, seed, variation), source="expert")
-    from dr_core.planning import PlanningAgent
+    from dr_core.retrieve.planner import PlanningAgent
 
     return PlanningAgent(
         ws.planner_llm(),
@@ -287,7 +287,7 @@ def build(
 
 
 # The embedded SmolLM2 (135M, CPU) reads a compact prompt: the relative style (positions as
-# offsets from each skill's object, prompting/relative.py), which its adapters are trained on
+# offsets from each skill's object, recompose/prompting/relative.py), which its adapters are trained on
 # (dr train-embedded); and 3 + 1 demos rather than the paper's 17 + 3, whose prompt is about
 # five times longer than a 135M model can use on a CPU. A method that names a prompt
 # style keeps it; one with other k_sim / k_cov keeps those.

@@ -20,9 +20,9 @@ import numpy as np
 
 from dr_core.config import DRConfig
 from dr_core.data.records import Demo
+from dr_core.decompose.skills import SkillLabel
 from dr_core.exceptions import ConfigError
-from dr_core.predictors import SkillLibrary
-from dr_core.skills import SkillLabel
+from dr_core.recompose.predictors import SkillLibrary
 
 PLANNERS = ("llm", "expert")
 
@@ -108,11 +108,11 @@ class Workspace:
 
     def grasp_rule(self, task: str | None) -> Any:
         """The registry's scene of ``task`` and what can be grasped in it (a
-        :class:`~dr_core.planning.agent.GraspRule`), or None where the registry does not know
+        :class:`~dr_core.retrieve.planner.agent.GraspRule`), or None where the registry does not know
         the task."""
         from dr_core.envs import task_info
         from dr_core.envs.exceptions import UnknownTaskError
-        from dr_core.planning.agent import GraspRule
+        from dr_core.retrieve.planner.agent import GraspRule
 
         try:
             info = task_info(task) if task else None
@@ -244,8 +244,8 @@ class Workspace:
         plans = self._shared["expert"]
         with self._lock:
             if key not in plans:
-                from dr_core.annotation import annotate_demo
-                from dr_core.annotation.ground_truth import GroundTruthAnnotator
+                from dr_core.decompose.annotation import annotate_demo
+                from dr_core.decompose.annotation.ground_truth import GroundTruthAnnotator
                 from dr_core.envs import make_env, task_info
 
                 env = make_env(task, render=False)
@@ -268,7 +268,7 @@ class Workspace:
         with self._lock:
             cache = self._shared.setdefault("plan_examples", {})
             if key not in cache:
-                from dr_core.planning import PlanExampleIndex
+                from dr_core.retrieve.planner import PlanExampleIndex
 
                 cache.clear()
                 cache[key] = PlanExampleIndex.from_demos(self.demos())

@@ -8,7 +8,7 @@ import pytest
 
 from dr_core.actions import ActionCodec
 from dr_core.data.records import Demo, Keyframe, ObjectState, Pose
-from dr_core.skills import SkillLabel
+from dr_core.decompose.skills import SkillLabel
 
 
 def build_demo(

@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from dr_core.importers.rlbench_images import encode_depth_png, encode_mask_png, world_to_pixels
-from dr_core.importers.rlbench_pickle import RLBenchDemo, RLBenchObservation, dumps_rlbench
+from dr_core.decompose.importers.rlbench_images import encode_depth_png, encode_mask_png, world_to_pixels
+from dr_core.decompose.importers.rlbench_pickle import RLBenchDemo, RLBenchObservation, dumps_rlbench
 
 BLOCK_ID, TARGET_ID, TABLE_ID = 83, 91, 7
 OBJECT_NAMES = {BLOCK_ID: "red_block", TARGET_ID: "green_target"}

@@ -102,7 +102,7 @@ def test_the_cycle_finder_finds_a_cycle():
 def test_function_local_imports_count():
     graph = import_graph()
     # importers.rlbench reads the AGNOSTOS split inside a function: still an edge.
-    assert "dr_core.envs.agnostos" in graph["dr_core.importers.rlbench"]
+    assert "dr_core.envs.agnostos" in graph["dr_core.decompose.importers.rlbench"]
 
 
 def test_dr_core_has_no_import_cycle():

@@ -15,19 +15,28 @@ _cycles = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_cycles)  # type: ignore[union-attr]
 
 # Lowest first. Packages of one floor may import each other (the records, the codec and the
-# config share one floor: a library's metadata holds its codec, the codec its config).
+# config share one floor: a library's metadata holds its codec, the codec its config). The
+# paper's steps (decompose, retrieve, recompose) are folders whose parts stand on different
+# floors, so a part with its own floor is named "step.part"; the step's other modules stand on
+# the step's floor.
+STEPS = ("decompose", "retrieve", "recompose")
 FLOORS: tuple[tuple[str, ...], ...] = (
-    ("dr_core", "exceptions", "tomlio", "action_text", "keyframes", "skills", "perception", "viz"),
+    ("dr_core", "exceptions", "tomlio", "action_text", "decompose", "decompose.keyframes",
+     "decompose.skills", "recompose", "perception", "viz"),
     ("actions", "config", "data"),
-    ("llm", "retrieval", "prompting", "annotation", "envs", "importers"),
-    ("planning", "predictors", "rollout", "robots", "training"),
+    ("llm", "retrieve", "recompose.prompting", "decompose.annotation", "envs",
+     "decompose.importers"),
+    ("retrieve.planner", "recompose.predictors", "decompose.build", "rollout", "robots", "training"),
     ("workspace", "methods"),
     ("evaluation", "workbench", "cli", "__main__"),
-)
+)  # fmt: skip
 
 
 def _package(module: str) -> str:
     parts = module.split(".")
+    if len(parts) > 2 and parts[1] in STEPS:
+        part = f"{parts[1]}.{parts[2]}"
+        return part if part in _floor_of() else parts[1]
     return parts[1] if len(parts) > 1 else parts[0]
 
 

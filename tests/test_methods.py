@@ -18,7 +18,7 @@ from dr_core.methods import (
     method_names,
     parse_method,
 )
-from dr_core.predictors import ABLATIONS, ICLPredictor, RetargetBaseline
+from dr_core.recompose.predictors import ABLATIONS, ICLPredictor, RetargetBaseline
 
 SHIPPED = Path(__file__).resolve().parents[1] / "assets" / "library"
 TASK = "close_drawer"

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from dr_core.methods import MethodError, build_planner, build_predictor, session_method
-from dr_core.predictors import PredictorError
+from dr_core.recompose.predictors import PredictorError
 from dr_core.workspace import BackendConfig, Workspace
 
 SHIPPED = Path(__file__).resolve().parents[1] / "assets" / "library"

@@ -9,7 +9,7 @@ from pathlib import Path
 from dr_core.llm.embedded import RUNTIMES
 from dr_core.llm.recording import RECORD_MODES
 from dr_core.methods import PLANNERS, llm_settings
-from dr_core.prompting import PROMPT_STYLES
+from dr_core.recompose.prompting import PROMPT_STYLES
 from dr_core.workspace import BackendConfig
 
 

@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 
 from dr_core.config import DRConfig
-from dr_core.importers.batch import import_rlbench
-from dr_core.importers.rlbench import (
+from dr_core.decompose.importers.batch import import_rlbench
+from dr_core.decompose.importers.rlbench import (
     CAMERAS,
     RLBenchImportConfig,
     load_object_names,

@@ -10,9 +10,9 @@ import numpy as np
 
 from dr_core.config import DRConfig
 from dr_core.data.records import Demo
+from dr_core.decompose.skills import parse_plan
 from dr_core.exceptions import LibraryError, RetrievalError
-from dr_core.retrieval import DualLibraryRetriever, RetrievalResult
-from dr_core.skills import parse_plan
+from dr_core.retrieve import DualLibraryRetriever, RetrievalResult
 
 
 def register(sub: argparse._SubParsersAction) -> None:

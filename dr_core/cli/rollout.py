@@ -57,8 +57,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dr_core.decompose.skills import parse_plan
     from dr_core.methods import Method, build, method_view, session_method
-    from dr_core.skills import parse_plan
 
     cfg = DRConfig.from_cli(args)
     ws = Workspace(args.library or default_library_path(), cfg, backends_from_args(args))

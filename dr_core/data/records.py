@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from dr_core.decompose.skills.labels import SkillLabel
 from dr_core.exceptions import ActionError, LibraryError
-from dr_core.skills.labels import SkillLabel
 
 Vec3 = tuple[float, float, float]
 QuatWXYZ = tuple[float, float, float, float]

@@ -1,5 +1,5 @@
 """Expert demonstrations: run the scripted expert, record the dense trajectory, pick keyframes
-with :func:`dr_core.keyframes.discover_keyframes`, and build :class:`Demo` records.
+with :func:`dr_core.decompose.keyframes.discover_keyframes`, and build :class:`Demo` records.
 
 Sampling the dense trajectory
     Frames are sampled every ``record_every`` control ticks while the arm moves (some joint
@@ -24,8 +24,8 @@ import numpy as np
 
 from dr_core.actions import ActionCodec
 from dr_core.data.records import Demo, Keyframe
+from dr_core.decompose.keyframes import discover_keyframes
 from dr_core.envs.exceptions import DemoError, ExpertError
-from dr_core.keyframes import discover_keyframes
 
 STOP_ATOL = 0.1  # the keyframe rule's joint-velocity threshold (rad/s)
 DISPLAY_SUFFIX = "_display"  # image key of a camera's display render: front -> front_display

@@ -23,6 +23,14 @@ import numpy as np
 
 from dr_core.actions import quat_wxyz_to_xyzw
 from dr_core.data.records import Demo, ImageRef, ObjectState
+from dr_core.decompose.importers.rlbench import (
+    CAMERAS,
+    RLBenchImportConfig,
+    camera_near_far,
+    demo_from_observations,
+    pose_from_rlbench,
+)
+from dr_core.decompose.importers.rlbench_images import object_positions
 from dr_core.envs.agnostos import (
     AGNOSTOS_TASKS,
     agnostos_split,
@@ -37,14 +45,6 @@ from dr_core.envs.base import (
     as_target,
 )
 from dr_core.envs.exceptions import EnvError, UnknownTaskError
-from dr_core.importers.rlbench import (
-    CAMERAS,
-    RLBenchImportConfig,
-    camera_near_far,
-    demo_from_observations,
-    pose_from_rlbench,
-)
-from dr_core.importers.rlbench_images import object_positions
 
 INSTALL_HELP = """\
 RLBench is not installed (it is not on PyPI and needs the CoppeliaSim simulator). To install:
@@ -242,7 +242,7 @@ def from_rlbench_observation(
 
 
 class _LiveImages:
-    """:class:`~dr_core.importers.rlbench.FrameImages` over in-memory RLBench observations."""
+    """:class:`~dr_core.decompose.importers.rlbench.FrameImages` over in-memory RLBench observations."""
 
     def __init__(self, observations: Sequence[Any], cameras: Sequence[str], depth_in_meters: bool):
         self._obs = observations
@@ -400,8 +400,8 @@ class RLBenchEnv:
             if "rlbench_demo" in state:
                 demo = state["rlbench_demo"]
             elif "episode" in state:
-                from dr_core.importers.rlbench import LOW_DIM_PICKLE
-                from dr_core.importers.rlbench_pickle import safe_load
+                from dr_core.decompose.importers.rlbench import LOW_DIM_PICKLE
+                from dr_core.decompose.importers.rlbench_pickle import safe_load
 
                 demo = safe_load(Path(state["episode"]) / LOW_DIM_PICKLE)
             else:

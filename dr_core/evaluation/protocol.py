@@ -124,7 +124,7 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         from dr_core.evaluation.grids import GRIDS
-        from dr_core.prompting.icl import check_prompt_style
+        from dr_core.recompose.prompting.icl import check_prompt_style
 
         if self.env not in ENVS:
             raise EvalError(f"unknown env {self.env!r}; valid: {', '.join(ENVS)}")
@@ -279,7 +279,7 @@ def stored_rlbench_episodes(root: str | Path, task: str, n: int) -> list[TestEpi
         variation = 0
         vfile = e / "variation_number.pkl"
         if vfile.exists():
-            from dr_core.importers.rlbench_pickle import safe_load
+            from dr_core.decompose.importers.rlbench_pickle import safe_load
 
             try:
                 variation = int(safe_load(vfile))

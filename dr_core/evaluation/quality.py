@@ -24,8 +24,8 @@ from dr_core.evaluation.grids import make_grid
 from dr_core.evaluation.protocol import EvalConfig, draw_test_episodes
 from dr_core.evaluation.report import task_level
 from dr_core.methods import RANDOM_SEED_BASE, Method, build_planner
-from dr_core.predictors.selection import select_demos
-from dr_core.retrieval import coverage_tokens
+from dr_core.retrieve import coverage_tokens
+from dr_core.retrieve.selection import select_demos
 
 
 def verb_edit_distance(a: Sequence[Any], b: Sequence[Any]) -> int:

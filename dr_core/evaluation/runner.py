@@ -118,7 +118,7 @@ class EpisodeWorker:
             if self.config.env == "rlbench":
                 self._envs[key] = self.workspace.make_env(task, "rlbench")
             else:
-                from dr_core.predictors.base import QUERY_CAMERA
+                from dr_core.recompose.predictors.base import QUERY_CAMERA
 
                 # A decision reads one image, the encoder's: the other cameras, depth and
                 # segmentation would be rendered for nothing.

@@ -27,6 +27,7 @@ from functools import cached_property
 from typing import Any, Protocol, runtime_checkable
 
 from dr_core.action_text import ActionGrammar, check_upper
+from dr_core.decompose.skills import SkillLabel, Vocabulary, default_vocabulary, parse_plan
 from dr_core.exceptions import SkillLabelError
 from dr_core.llm.exceptions import ConstraintViolation, LLMConfigError
 from dr_core.llm.grammar import Automaton, Node, Rep, alt, int_range, opt, seq, to_gbnf, to_regex
@@ -39,7 +40,6 @@ from dr_core.llm.schema import (
     string_schema,
 )
 from dr_core.llm.token_vocab import TokenVocab, token_vocab
-from dr_core.skills import SkillLabel, Vocabulary, default_vocabulary, parse_plan
 
 _SEP = seq(",", opt(" "))  # ", " or "," between items
 _FENCE_RE = re.compile(r"^```[a-zA-Z]*\s*(.*?)\s*```$", re.S)

@@ -2,7 +2,7 @@
 
 Shared by the constraint's own logits processor (:mod:`dr_core.llm.constraints`) and the
 xgrammar one (:mod:`dr_core.llm.xgrammar_masks`), which import it and not each other.
-(Not to be confused with :class:`dr_core.retrieval.TokenIndex`, the demos' skill tokens.)
+(Not to be confused with :class:`dr_core.retrieve.TokenIndex`, the demos' skill tokens.)
 """
 
 from __future__ import annotations

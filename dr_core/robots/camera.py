@@ -20,7 +20,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from dr_core.data.records import ObjectState, Vec3
-from dr_core.importers.rlbench_images import pixels_to_world
+from dr_core.decompose.importers.rlbench_images import pixels_to_world
 from dr_core.robots.exceptions import CameraError, RobotBackendNotInstalledError
 
 

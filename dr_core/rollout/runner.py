@@ -15,7 +15,7 @@ from typing import Any
 
 from dr_core.data.records import DiscreteAction
 from dr_core.exceptions import DRError
-from dr_core.predictors.base import Decision, Predictor, PredictorQuery
+from dr_core.recompose.predictors.base import Decision, Predictor, PredictorQuery
 
 # Why an episode ended.
 OUTCOMES = (

@@ -1,7 +1,7 @@
 """MetaICL-style training episodes for in-context recomposition, from seen tasks only.
 
 Each episode is a prompt built exactly as the ICL predictor builds one at inference
-(:func:`~dr_core.prompting.build_prompt` over demos chosen by the dual-library retriever), with a
+(:func:`~dr_core.recompose.prompting.build_prompt` over demos chosen by the dual-library retriever), with a
 seen-task demo as the query and the expert's discrete actions as the target. The query's own
 task is never among its demos (leave-one-task-out), so the model is trained to recompose
 skills from *other* tasks, as it must on an unseen one. Unseen tasks never appear: a library
@@ -19,10 +19,10 @@ import numpy as np
 from dr_core.actions import ActionCodec
 from dr_core.config import RetrievalConfig
 from dr_core.exceptions import DRError
-from dr_core.prompting.icl import PromptExample, PromptQuery, build_prompt, check_prompt_style
-from dr_core.prompting.observation import keyframe_observation_text, scene_voxels
-from dr_core.prompting.relative import demo_steps, step_line
-from dr_core.retrieval import DualLibraryRetriever
+from dr_core.recompose.prompting.icl import PromptExample, PromptQuery, build_prompt, check_prompt_style
+from dr_core.recompose.prompting.observation import keyframe_observation_text, scene_voxels
+from dr_core.recompose.prompting.relative import demo_steps, step_line
+from dr_core.retrieve import DualLibraryRetriever
 
 
 class RecipeError(DRError, ValueError):
@@ -35,7 +35,7 @@ class TrainingRecipe:
 
     k_sim: int = 3  # small models get short prompts: a few demos, as at their inference
     k_cov: int = 1
-    style: str = "relative"  # the embedded model's compact prompt (prompting/relative.py)
+    style: str = "relative"  # the embedded model's compact prompt (recompose/prompting/relative.py)
     seed: int = 0
     validation_tasks: tuple[str, ...] = ()  # seen tasks held out for model selection
     retrieval: dict[str, Any] = field(default_factory=dict)  # other RetrievalConfig fields

@@ -11,7 +11,7 @@ from dr_core.exceptions import DRError
 def import_rlbench_folder(source: str, out_dir: str, tasks: str = "") -> tuple[str, dict[str, Any]]:
     """Import every episode under ``source`` into the library at ``out_dir`` (created if
     missing); returns (summary text, report). Bad episodes are reported, the rest import."""
-    from dr_core.importers import RLBenchImportConfig, import_rlbench, save_to_library
+    from dr_core.decompose.importers import RLBenchImportConfig, import_rlbench, save_to_library
 
     src, out = Path(source.strip()).expanduser(), Path(out_dir.strip()).expanduser()
     if not source.strip() or not src.is_dir():

@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from dr_core.data.records import Demo
+from dr_core.decompose.skills import SkillLabel, validate_labels
 from dr_core.exceptions import DRError, SkillLabelError
-from dr_core.skills import SkillLabel, validate_labels
 
 STATUSES = ("unlabelled", "auto", "reviewed", "edited")
 # RLBench's cameras, in the order the Library tab shows them.

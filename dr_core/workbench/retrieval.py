@@ -34,10 +34,10 @@ from typing import Any
 
 import numpy as np
 
+from dr_core.decompose.skills import SkillLabel, format_plan, parse_plan
 from dr_core.exceptions import DRError
-from dr_core.predictors import ICLPredictor, PredictorQuery
-from dr_core.prompting import Prompt
-from dr_core.skills import SkillLabel, format_plan, parse_plan
+from dr_core.recompose.predictors import ICLPredictor, PredictorQuery
+from dr_core.recompose.prompting import Prompt
 
 RANKING_COLUMNS = ["rank", "library", "demo", "task", "visual", "visual (norm)", "plan", "fused", "note"]
 
@@ -434,7 +434,7 @@ def status(ws: Any, s: RetrievalSession, sel: Selection | None = None) -> dict[s
 
 
 def _plan_status(ws: Any, s: RetrievalSession, sel: Selection, b: Basis | None, moved: str) -> StageStatus:
-    from dr_core.predictors import plan_source_label
+    from dr_core.recompose.predictors import plan_source_label
 
     typed = sel.plan()
     if b is None:
@@ -906,7 +906,7 @@ def _reply_budget(p: ICLPredictor, prompt: Prompt) -> int:
     budget grows with the plan)."""
     if prompt.style != "relative":
         return p.config.max_new_tokens
-    from dr_core.prompting.relative import longest_reply
+    from dr_core.recompose.prompting.relative import longest_reply
 
     return max(p.config.max_new_tokens, len(longest_reply(prompt.plan, p.codec)) + 8)
 
@@ -968,8 +968,8 @@ def whatif_text(s: RetrievalSession, drop: list[str] | tuple[str, ...] = ()) -> 
 def _edited_plan(user: str, plan: tuple[str, ...]) -> tuple[str, ...]:
     """The plan of an edited user turn: its last ``plan:`` line when it parses (the relative
     style's reply has one line per skill of it), else the prompt's own."""
+    from dr_core.decompose.skills import parse_plan
     from dr_core.exceptions import SkillLabelError
-    from dr_core.skills import parse_plan
 
     lines = [ln for ln in user.splitlines() if ln.startswith("plan: ")]
     if not lines:
@@ -990,7 +990,7 @@ def run_whatif(
     Returns {"before", "after"} heat strips, the new parse report, and which action integers
     changed (``changed``: [action, field, before, after])."""
     from dr_core.action_text import ACTION_FIELDS
-    from dr_core.prompting.icl import PromptSection
+    from dr_core.recompose.prompting.icl import PromptSection
 
     sel = sel or s.selection()
     _require_scene(s, sel)

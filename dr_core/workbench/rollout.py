@@ -391,7 +391,7 @@ class RolloutRunner:
         except DRError:
             env.close()
             raise
-        from dr_core.predictors import plan_source_label
+        from dr_core.recompose.predictors import plan_source_label
 
         limit = max_steps or env.task.max_steps
         job = RolloutJob(

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from dr_core.data.records import Action, Demo, Keyframe, ObjectState, Pose
+from dr_core.decompose.skills import SkillLabel
 from dr_core.exceptions import ActionError, LibraryError
-from dr_core.skills import SkillLabel
 
 
 def test_demo_layout(pick_place_demo):

@@ -22,8 +22,8 @@ from dr_core.data.store import (
     TaskMeta,
     load_library,
 )
+from dr_core.decompose.skills import SkillLabel
 from dr_core.exceptions import LibraryError, SkillLabelError
-from dr_core.skills import SkillLabel
 
 BOUNDS = ((0.0, -0.5, 0.0), (1.0, 0.5, 1.0))
 

@@ -60,7 +60,7 @@ def test_build_then_resume(tmp_path, capsys):
 
 
 def test_build_is_deterministic(tmp_path):
-    from dr_core.cli.build_library import build_library
+    from dr_core.decompose.build import build_library
 
     a = build_library(tmp_path / "a", tasks=["open_drawer"], episodes_per_task=1, progress=False, cameras=())
     b = build_library(tmp_path / "b", tasks=["open_drawer"], episodes_per_task=1, progress=False, cameras=())

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dr_core.decompose.keyframes import discover_keyframes
 from dr_core.envs import make_env, task_names
 from dr_core.envs.demos import DenseRecorder, collect_demo
 from dr_core.envs.mujoco import SUITE_BOUNDS_MAX, SUITE_BOUNDS_MIN, suite_codec
-from dr_core.keyframes import discover_keyframes
 
 
 @pytest.mark.parametrize("name", task_names())

@@ -10,6 +10,8 @@ import types
 import numpy as np
 import pytest
 
+from dr_core.decompose.importers.rlbench_images import world_to_pixels
+from dr_core.decompose.importers.rlbench_pickle import RLBenchDemo
 from dr_core.envs.agnostos import (
     AGNOSTOS_SEEN,
     AGNOSTOS_UNSEEN_L1,
@@ -27,8 +29,6 @@ from dr_core.envs.rlbench_adapter import (
     task_class_name,
     to_rlbench_action,
 )
-from dr_core.importers.rlbench_images import world_to_pixels
-from dr_core.importers.rlbench_pickle import RLBenchDemo
 from tests.rlbench_fixture import intrinsics, write_episode
 
 SIZE = 32

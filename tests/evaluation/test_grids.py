@@ -70,7 +70,7 @@ LIBS = ("dynamic", "coverage")
 
 
 def _query(ws, task="close_drawer"):
-    from dr_core.predictors import PredictorQuery
+    from dr_core.recompose.predictors import PredictorQuery
 
     env = ws.make_env(task, render=False)
     try:

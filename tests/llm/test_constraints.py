@@ -10,6 +10,7 @@ import re
 import pytest
 
 from dr_core.actions import ActionCodec
+from dr_core.decompose.skills import SkillLabel
 from dr_core.llm import (
     ActionListConstraint,
     ConstraintViolation,
@@ -18,7 +19,6 @@ from dr_core.llm import (
     SkillLabelConstraint,
     SkillPlanConstraint,
 )
-from dr_core.skills import SkillLabel
 
 UPPER = ActionCodec.rlbench().upper  # the paper's RLBench grid: positions 0..99, angles 0..71
 

@@ -30,7 +30,7 @@ from dr_core.llm import (
     system_user,
 )
 from dr_core.llm.openai_compat import OpenAICompatClient, detected_mode, forget_detected
-from dr_core.prompting.parser import parse_actions
+from dr_core.recompose.prompting.parser import parse_actions
 
 SERVER_MODULES = (
     "llama_cpp",

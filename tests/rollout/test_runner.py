@@ -10,7 +10,7 @@ pytest.importorskip("mujoco")
 
 from dr_core.envs import make_env  # noqa: E402
 from dr_core.exceptions import DRError  # noqa: E402
-from dr_core.predictors import Decision, DecisionTrace  # noqa: E402
+from dr_core.recompose.predictors import Decision, DecisionTrace  # noqa: E402
 from dr_core.rollout import run_episode  # noqa: E402
 
 

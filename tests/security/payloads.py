@@ -1,6 +1,6 @@
 """Small hostile pickles, written opcode by opcode (shared by the tests and benchmarks/).
 
-Each is under 1 kB and, without the limits of dr_core.importers.rlbench_pickle, would ask for
+Each is under 1 kB and, without the limits of dr_core.decompose.importers.rlbench_pickle, would ask for
 gigabytes, hang, or change the allow-list for the rest of the process.
 """
 

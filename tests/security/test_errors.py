@@ -12,7 +12,7 @@ import pytest
 from dr_core.config import CodecConfig, DRConfig
 from dr_core.data.store import LibraryCorruptError, LibraryStore
 from dr_core.exceptions import ConfigError
-from dr_core.prompting import parse_actions
+from dr_core.recompose.prompting import parse_actions
 
 CODEC = CodecConfig().make_codec()  # the config's codec: the paper's grid, positions 0..99
 

@@ -19,10 +19,15 @@ from hypothesis import strategies as st
 
 from dr_core.config import DRConfig
 from dr_core.data.store import LibraryMetadata, LibraryStore
+from dr_core.decompose.importers.rlbench import find_episodes, import_episode
+from dr_core.decompose.importers.rlbench_pickle import (
+    RLBenchDemo,
+    RLBenchObservation,
+    dumps_rlbench,
+    safe_loads,
+)
 from dr_core.exceptions import ConfigError, DRError
-from dr_core.importers.rlbench import find_episodes, import_episode
-from dr_core.importers.rlbench_pickle import RLBenchDemo, RLBenchObservation, dumps_rlbench, safe_loads
-from dr_core.prompting import parse_actions
+from dr_core.recompose.prompting import parse_actions
 from dr_core.workbench.robot import parse_actions_text
 from tests.rlbench_fixture import write_dataset
 from tests.security.conftest import make_library

@@ -10,10 +10,10 @@ import time
 import numpy as np
 import pytest
 
+from dr_core.decompose.importers import import_rlbench
+from dr_core.decompose.importers.rlbench_pickle import RLBenchDemo, dumps_rlbench, safe_loads
+from dr_core.decompose.importers.sandbox import SandboxLimits
 from dr_core.exceptions import DRError
-from dr_core.importers import import_rlbench
-from dr_core.importers.rlbench_pickle import RLBenchDemo, dumps_rlbench, safe_loads
-from dr_core.importers.sandbox import SandboxLimits
 from tests.rlbench_fixture import write_dataset, write_episode
 from tests.security.payloads import BOMBS, call, glob, long, text, tup
 
@@ -98,7 +98,7 @@ def test_an_episode_over_the_time_limit_is_killed_and_skipped(tmp_path):
 
 
 def test_a_dashboard_import_reads_in_a_child_process(tmp_path, monkeypatch):
-    import dr_core.importers.rlbench as rl
+    import dr_core.decompose.importers.rlbench as rl
     from dr_core.workbench.importing import import_rlbench_folder
 
     def in_this_process(*a, **k):
@@ -125,7 +125,7 @@ def test_symlinks_leaving_the_dataset_are_refused(tmp_path):
 
 
 def test_a_bad_task_folder_is_reported_and_the_rest_imports(tmp_path):
-    from dr_core.importers import save_to_library
+    from dr_core.decompose.importers import save_to_library
 
     root = _dataset(tmp_path, episodes=1)
     write_episode(root / "bad task/all_variations/episodes/episode0", task="bad task")

@@ -42,7 +42,7 @@ def test_a_query_never_sees_its_own_task_nor_a_validation_task(demos, codec):
 
 
 def test_the_target_is_the_experts_relative_steps_by_default(demos, codec):
-    from dr_core.prompting.relative import demo_steps, step_line
+    from dr_core.recompose.prompting.relative import demo_steps, step_line
 
     e = next(training_episodes(demos, TrainingRecipe(seed=0), codec))
     q = next(d for d in demos if d.id == e.query_demo)
@@ -58,7 +58,7 @@ def test_the_target_is_the_experts_relative_steps_by_default(demos, codec):
 def test_targets_use_the_librarys_grid_and_keep_their_heights(demos, codec):
     """The library's workspace box is not RLBench's: on the default grid every height clips to
     voxel 0 and each Reach would be taught to go down onto its object."""
-    from dr_core.prompting.relative import demo_steps
+    from dr_core.recompose.prompting.relative import demo_steps
 
     def first_heights(c):
         return {demo_steps(d, c)[0].action[2] for d in demos[::20]}

@@ -185,7 +185,7 @@ def test_a_skill_on_an_object_not_held_is_warned_of_on_its_segment_and_from_the_
 
 
 def test_the_shipped_labels_have_no_held_object_warnings(ws):
-    from dr_core.skills import validate_demo
+    from dr_core.decompose.skills import validate_demo
 
     found = [
         f"{d.id}: {w}"

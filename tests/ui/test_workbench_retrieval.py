@@ -7,7 +7,7 @@ import json
 import pytest
 
 from dr_core.exceptions import DRError, SkillLabelError
-from dr_core.retrieval import coverage_tokens
+from dr_core.retrieve import coverage_tokens
 from dr_core.workbench import retrieval as wb
 
 pytest.importorskip("mujoco")
@@ -187,7 +187,7 @@ def test_the_embedded_models_relative_reply_is_placed_in_the_scene(ws, session):
 def test_the_coverage_view_names_gap_tokens_no_demo_holds():
     """Why the coverage-aware library can leave a gap open: no library demo has the token."""
 
-    from dr_core.retrieval import DualLibraryRetriever
+    from dr_core.retrieve import DualLibraryRetriever
 
     retriever = DualLibraryRetriever([("Reach[lid]", "Close[lid]")])
     assert retriever.tokens_in_no_demo(["B:Reach->Close", "B:Close->Close", "V:Press"]) == [

@@ -20,10 +20,10 @@ from typing import Any
 
 import gradio as gr
 
+from dr_core.decompose.skills import format_plan
 from dr_core.exceptions import DRError
 from dr_core.methods import method_names
-from dr_core.predictors import plan_source_label
-from dr_core.skills import format_plan
+from dr_core.recompose.predictors import plan_source_label
 from dr_core.workbench import retrieval as wb
 from ui import heat_strip
 from ui.context import UIContext

@@ -25,8 +25,8 @@ from dr_core.data.store.errors import (
 )
 from dr_core.data.store.layout import DB_NAME
 from dr_core.data.store.metadata import LibraryMetadata
+from dr_core.decompose.skills.labels import Vocabulary, default_vocabulary
 from dr_core.exceptions import LibraryError
-from dr_core.skills.labels import Vocabulary, default_vocabulary
 
 log = logging.getLogger("dr.store")
 

@@ -34,8 +34,8 @@ from typing import Any
 
 from dr_core.data.store.connection import StoreBase
 from dr_core.data.store.schema import FORMAT_NAME, SCHEMA_VERSION
+from dr_core.decompose.skills.labels import SkillLabel
 from dr_core.exceptions import LibraryError, SkillLabelError
-from dr_core.skills.labels import SkillLabel
 
 EXPORT_FORMAT = f"{FORMAT_NAME}-labels"
 EXPORT_VERSION = 2

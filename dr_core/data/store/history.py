@@ -16,8 +16,8 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from dr_core.data.store.connection import StoreBase
+from dr_core.decompose.skills.labels import SkillLabel
 from dr_core.exceptions import LibraryError
-from dr_core.skills.labels import SkillLabel
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -15,7 +15,7 @@ from dr_core.data.store.history import LabelHistory
 from dr_core.data.store.metadata import LibraryMetadata
 from dr_core.data.store.review import ReviewMarks
 from dr_core.data.store.schema import create_database, open_database
-from dr_core.skills.labels import Vocabulary
+from dr_core.decompose.skills.labels import Vocabulary
 
 
 class LibraryStore(DemoRecords, LabelHistory, ReviewMarks, LabelExport):
