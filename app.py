@@ -87,16 +87,14 @@ def main(argv: list[str] | None = None) -> int:
             f"--viser-host {args.viser_host} exposes the 3D view to the network: pass --auth "
             "user:password (or set DR_AUTH), as for --host, or bind 127.0.0.1 and use ssh port forwarding"
         )
-    from dr_core.cli.backends import backends_from_args
+    from dr_core.cli.backends import run_from_args
     from dr_core.data.paths import default_library_path
     from dr_core.exceptions import DRError
     from dr_core.workspace import Workspace
 
     try:
         # Native runtimes (llama.cpp) answer from a worker process: a crash cannot stop the dashboard.
-        ws = Workspace(
-            args.library or default_library_path(), backends=backends_from_args(args, isolation="auto")
-        )
+        ws = Workspace(args.library or default_library_path(), run_from_args(args, isolation="auto"))
     except DRError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

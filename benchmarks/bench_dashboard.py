@@ -96,12 +96,13 @@ def page_ready(library: Path) -> tuple[float, float]:
 
 
 def handlers(library: Path) -> tuple[list[float], list[float]]:
+    from dr_core.run_config import RunConfig
     from dr_core.workbench import labels as wb
-    from dr_core.workspace import BackendConfig, Workspace
+    from dr_core.workspace import Workspace
     from ui.context import UIContext
     from ui.tabs import library as tab
 
-    ws = Workspace(library, backends=BackendConfig(encoder="none"))
+    ws = Workspace(library, RunConfig(encoder="none"))
     ctx = UIContext(ws=ws)
     demos = ws.demos()
     switch, save = [], []

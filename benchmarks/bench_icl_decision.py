@@ -21,7 +21,7 @@ import os
 import statistics
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -34,10 +34,11 @@ from dr_core.data.paths import shipped_library_path  # noqa: E402
 from dr_core.llm import Completion  # noqa: E402
 from dr_core.llm.llama_cpp_local import FAST_GREEDY_ENV  # noqa: E402
 from dr_core.llm.logprobs import MAX_TOP_LOGPROBS, LogprobsClient  # noqa: E402
-from dr_core.methods import METHODS, build_planner, build_predictor, method_view  # noqa: E402
+from dr_core.methods import build_planner, build_predictor, choose  # noqa: E402
 from dr_core.recompose.predictors import PredictorQuery  # noqa: E402
 from dr_core.retrieve.planner.agent import llm_call  # noqa: E402
-from dr_core.workspace import BackendConfig, Workspace  # noqa: E402
+from dr_core.run_config import RunConfig  # noqa: E402
+from dr_core.workspace import Workspace  # noqa: E402
 
 TASKS = "put_rubbish_in_bin,close_fridge,phone_on_base,take_lid_off_saucepan"
 
@@ -165,11 +166,11 @@ def main() -> int:
     for model in [m.strip() for m in args.models.split(",") if m.strip()]:
         # A workspace (and so a planner process) per model: the second model must not find the
         # first one's plan prompts warm in the planner's prefix cache.
-        ws = Workspace(shipped_library_path(), backends=BackendConfig(planner="llm"))
+        ws = Workspace(shipped_library_path(), RunConfig(planner="llm"))
         try:
             llm = {"backend": "embedded", "model": model, "prefix_cache": args.prefix_cache == "on"}
-            method = replace(METHODS["sa-icl"], llm=llm)
-            view = method_view(method, ws)
+            method = choose("sa-icl", ws.run).override(llm=llm)
+            view = ws.derive(method)
             for task in [t.strip() for t in args.tasks.split(",") if t.strip()]:
                 for n, seed in enumerate(seeds):
                     row = decide(method, view, task, seed, args.top_logprobs)

@@ -27,9 +27,10 @@ sys.path.insert(0, str(ROOT))
 def main() -> None:
     from dr_core.data.paths import SHIPPED_LIBRARY, copy_library
     from dr_core.envs import task_info, task_names
-    from dr_core.methods import build_planner, build_predictor, session_method
+    from dr_core.methods import build_planner, build_predictor, choose
     from dr_core.rollout import run_episode
-    from dr_core.workspace import BackendConfig, Workspace
+    from dr_core.run_config import RunConfig
+    from dr_core.workspace import Workspace
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--predictors", nargs="+", default=["recompose", "icl"], choices=["recompose", "icl"])
@@ -42,7 +43,7 @@ def main() -> None:
     args = ap.parse_args()
 
     lib = copy_library(SHIPPED_LIBRARY, Path(tempfile.mkdtemp()) / "library")
-    ws = Workspace(lib, backends=BackendConfig(planner=args.planner, encoder=args.encoder))
+    ws = Workspace(lib, RunConfig(planner=args.planner, encoder=args.encoder))
     tasks = args.tasks or task_names("unseen")
     for kind in args.predictors:
         seeds = args.seeds if kind == "recompose" else args.llm_seeds
@@ -56,7 +57,7 @@ def main() -> None:
         for task in tasks:
             wins, outcomes, t0 = 0, [], time.perf_counter()
             for seed in range(seeds):
-                method = session_method(kind, ws)
+                method = choose(kind, ws.run)
                 pred = build_predictor(method, ws, build_planner(method, ws, task=task, seed=seed))
                 env = ws.make_env(task, cameras=("front",))
                 try:

@@ -33,7 +33,8 @@ TICK_SIM_S = 0.02
 
 
 def workspace(tmp: Path):
-    from dr_core.workspace import BackendConfig, Workspace
+    from dr_core.run_config import RunConfig
+    from dr_core.workspace import Workspace
 
     shipped = REPO / "assets" / "library"
     lib = tmp / "library"
@@ -42,7 +43,7 @@ def workspace(tmp: Path):
     src.backup(out)
     src.close()
     out.close()
-    return Workspace(lib, backends=BackendConfig(planner="expert", encoder="none"))
+    return Workspace(lib, RunConfig(planner="expert", encoder="none"))
 
 
 def busy(ws, tick_s: float, crawl_s: float | None, crawl_from: int = 2) -> threading.Event:

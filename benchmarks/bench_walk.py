@@ -172,13 +172,14 @@ def library_copy(tmp: Path) -> Path:
 
 def measure(lib: Path, predictor: str, task: str, seed: int) -> tuple[Tracer, float]:
     from dr_core.methods import llm_settings
+    from dr_core.run_config import RunConfig
     from dr_core.workbench.rollout import RolloutRunner
-    from dr_core.workspace import BackendConfig, Workspace
+    from dr_core.workspace import Workspace
     from ui.context import UIContext
     from ui.tabs import rollout as tab
 
     llm = llm_settings("embedded", isolation="auto")
-    ws = Workspace(lib, backends=BackendConfig(llm=llm, encoder="efficientnet-lite0", planner="llm"))
+    ws = Workspace(lib, RunConfig(llm=llm, encoder="efficientnet-lite0", planner="llm"))
     ctx = UIContext(ws=ws, runner=RolloutRunner(ws, None, recordings_dir=lib.parent / "recordings"))
     tracer = Tracer()
     t0 = time.perf_counter()

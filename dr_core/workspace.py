@@ -3,16 +3,15 @@ skill libraries, built lazily and shared.
 
 The CLI's ``dr rollout``, the dashboard and the evaluation harness all load the same things:
 :class:`Workspace` builds each on first use, keyed by the settings it was built for, and
-rebuilds what depends on labels when they change (:meth:`Workspace.invalidate`). Which
-predictor and planner to build from them is a :class:`dr_core.methods.Method`'s business.
+rebuilds what depends on labels when they change (:meth:`Workspace.invalidate`). A view
+(:meth:`Workspace.derive`) holds one run's settings, a :class:`dr_core.run_config.RunConfig`;
+which planner and predictor to build from them is :func:`dr_core.methods.build`'s business.
 """
 
 from __future__ import annotations
 
 import json
 import threading
-from collections.abc import Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -21,40 +20,22 @@ import numpy as np
 from dr_core.config import DRConfig
 from dr_core.data.records import Demo
 from dr_core.decompose.skills import SkillLabel
-from dr_core.exceptions import ConfigError
 from dr_core.recompose.predictors import SkillLibrary
-
-PLANNERS = ("llm", "expert")
-
-
-@dataclass(frozen=True, kw_only=True)
-class BackendConfig:
-    """Which models to use. ``llm`` takes the fields of :class:`dr_core.llm.LLMSpec`."""
-
-    llm: Mapping[str, Any] = field(default_factory=lambda: {"backend": "embedded"})
-    encoder: str = "efficientnet-lite0"  # or "none" to retrieve by plan similarity alone
-    planner: str = "llm"  # "llm": the planning agent on the LLM; "expert": the task's expert skills
-
-    def __post_init__(self) -> None:
-        if self.planner not in PLANNERS:
-            raise ConfigError(f"unknown planner {self.planner!r}; valid: {', '.join(PLANNERS)}")
+from dr_core.run_config import RunConfig
 
 
 class Workspace:
     """A library directory plus lazily built backends; safe to share between threads."""
 
-    def __init__(
-        self, library: str | Path, config: DRConfig | None = None, backends: BackendConfig | None = None
-    ):
+    def __init__(self, library: str | Path, run: RunConfig | None = None):
         from dr_core.data.store import LibraryStore
 
         self.store = LibraryStore.open(library)
         self.root = Path(self.store.root)
-        self.config = config or DRConfig()
-        self.backends = backends or BackendConfig()
+        self.run = run or RunConfig()
         # The library's own grid (its actions were encoded with it), binned with the configured
         # rotation rounding: predictors re-encode stored poses, so either rounding serves.
-        self.codec = self.store.metadata.codec().with_rounding(self.config.codec.rotation_rounding)
+        self.codec = self.store.metadata.codec().with_rounding(self.run.codec.rotation_rounding)
         # Shared by every view of this workspace (see derive): the loaded models and caches.
         self._lock = threading.RLock()
         self._shared: dict[str, Any] = {
@@ -66,15 +47,19 @@ class Workspace:
             "generation": 0,
         }
 
-    def derive(self, config: DRConfig | None = None, backends: BackendConfig | None = None) -> Workspace:
-        """A view with other settings (one browser session's) sharing the store, the demos and
-        every loaded model with this one."""
+    def derive(self, run: RunConfig | None = None) -> Workspace:
+        """A view with another run's settings (one browser session's, one method's) sharing the
+        store, the demos and every loaded model with this one."""
         view = object.__new__(Workspace)
         view.__dict__.update(self.__dict__)
-        view.config = config or self.config
-        view.backends = backends or self.backends
-        view.codec = self.codec.with_rounding(view.config.codec.rotation_rounding)
+        view.run = run or self.run
+        view.codec = self.codec.with_rounding(view.run.codec.rotation_rounding)
         return view
+
+    @property
+    def config(self) -> DRConfig:
+        """This view's hyperparameters (retrieval and codec), as a ``--config`` file holds them."""
+        return self.run.dr_config
 
     @property
     def generation(self) -> int:
@@ -122,7 +107,7 @@ class Workspace:
 
     # -- perception --------------------------------------------------------------------------
     def encoder(self) -> Any:
-        name = self.backends.encoder
+        name = self.run.encoder
         if name == "none":
             return None
         with self._lock:
@@ -136,7 +121,7 @@ class Workspace:
         """phi_vis of every demo's first front image, cached in the library directory by
         image content, so only new or changed images are encoded."""
         with self._lock:
-            key = (self.backends.encoder, self.generation)
+            key = (self.run.encoder, self.generation)
             cached = self._shared["features"]
             if key in cached:
                 return cached[key]
@@ -172,7 +157,7 @@ class Workspace:
     def skill_library(self) -> SkillLibrary:
         """The library as predictors use it, one per label generation and encoder, so its
         token index and IDF weights are built once and not on every predictor."""
-        key = (self.generation, self.backends.encoder, self.codec.rotation_rounding)
+        key = (self.generation, self.run.encoder, self.codec.rotation_rounding)
         with self._lock:
             libs = self._shared.setdefault("libraries", {})
             if key not in libs:
@@ -185,19 +170,19 @@ class Workspace:
 
     # -- reasoning backends ------------------------------------------------------------------
     def llm(self) -> Any:
-        key = json.dumps(dict(self.backends.llm), sort_keys=True, default=str)
+        key = json.dumps(dict(self.run.llm), sort_keys=True, default=str)
         with self._lock:
             if key not in self._shared["llms"]:
                 from dr_core.llm import make_llm
 
-                self._shared["llms"][key] = make_llm(dict(self.backends.llm))
+                self._shared["llms"][key] = make_llm(dict(self.run.llm))
             return self._shared["llms"][key]
 
     def use_llm(self, client: Any) -> None:
         """Use an already built LLM client (any object with ``complete``) for this view's LLM
         settings, e.g. a recorded-reply client in tests or a custom backend. The planner then
         uses it too."""
-        key = json.dumps(dict(self.backends.llm), sort_keys=True, default=str)
+        key = json.dumps(dict(self.run.llm), sort_keys=True, default=str)
         with self._lock:
             self._shared["llms"][key] = client
             self._shared.setdefault("given_llms", set()).add(key)
@@ -208,7 +193,7 @@ class Workspace:
         on plans."""
         from dr_core.llm.registry import canonical_backend
 
-        spec = dict(self.backends.llm)
+        spec = dict(self.run.llm)
         if canonical_backend(str(spec.get("backend", "embedded"))) == "embedded":
             spec["model"] = "untuned"
         return spec
@@ -224,16 +209,14 @@ class Workspace:
         """The planning agent's LLM (:meth:`planner_spec`). A client given with :meth:`use_llm`
         serves the planner too, unless one was given with :meth:`use_planner_llm`."""
         spec = self.planner_spec()
-        own = json.dumps(dict(self.backends.llm), sort_keys=True, default=str)
+        own = json.dumps(dict(self.run.llm), sort_keys=True, default=str)
         key = json.dumps(spec, sort_keys=True, default=str)
         given, given_planner = self._shared.get("given_llms", ()), self._shared.get("given_planner_llms", ())
         if key == own or (own in given and key not in given_planner):
             return self.llm()
         if key in given_planner:
             return self._shared["llms"][key]
-        from dataclasses import replace
-
-        return self.derive(backends=replace(self.backends, llm=spec)).llm()
+        return self.derive(self.run.override(llm=spec)).llm()
 
     def expert_plan(
         self, task: str, seed: int | None = None, variation: int | None = None

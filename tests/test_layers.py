@@ -26,7 +26,8 @@ FLOORS: tuple[tuple[str, ...], ...] = (
     ("actions", "config", "data"),
     ("llm", "retrieve", "recompose.prompting", "decompose.annotation", "envs",
      "decompose.importers"),
-    ("retrieve.planner", "recompose.predictors", "decompose.build", "rollout", "robots", "training"),
+    ("retrieve.planner", "recompose.predictors", "decompose.build", "rollout", "robots", "training",
+     "run_config"),
     ("workspace", "methods"),
     ("evaluation", "workbench", "cli", "__main__"),
 )  # fmt: skip

@@ -3,7 +3,6 @@ same predictor for the same method."""
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -12,13 +11,13 @@ import pytest
 from dr_core.exceptions import DRError
 from dr_core.methods import (
     METHODS,
-    Method,
-    MethodError,
+    choose,
     llm_settings,
     method_names,
     parse_method,
 )
 from dr_core.recompose.predictors import ABLATIONS, ICLPredictor, RetargetBaseline
+from dr_core.run_config import PredictorConfig, RunConfig, RunConfigError
 
 SHIPPED = Path(__file__).resolve().parents[1] / "assets" / "library"
 TASK = "close_drawer"
@@ -27,56 +26,27 @@ TASK = "close_drawer"
 def test_the_registry_holds_the_papers_table_and_the_recomposer():
     assert list(METHODS) == ["bs", "ddl", "cdl", "sa-icl", "recompose"]
     assert [METHODS[a].selection for a in ABLATIONS] == ["random", "dynamic", "dual", "dual"]
-    assert METHODS["sa-icl"].description.startswith("SA-ICL")
+    assert choose("sa-icl", RunConfig()).description.startswith("SA-ICL")
     assert method_names("icl") == ["bs", "ddl", "cdl", "sa-icl"]
     assert parse_method("icl/bs") is METHODS["bs"] and parse_method("ICL") is METHODS["sa-icl"]
-    assert parse_method("recompose/ddl") == Method(predictor="recompose", ablation="ddl")
-    assert parse_method("recompose/sa-icl").name == "recompose"
-    with pytest.raises(MethodError, match="valid: bs, ddl, cdl, sa-icl, recompose"):
+    assert parse_method("recompose/ddl") == PredictorConfig(kind="recompose", ablation="ddl")
+    assert choose("recompose/sa-icl", RunConfig()).name == "recompose"
+    with pytest.raises(RunConfigError, match="valid: bs, ddl, cdl, sa-icl, recompose"):
         parse_method("x-icm")
 
 
-def test_a_method_round_trips_through_a_dict():
-    m = Method(
-        predictor="recompose",
-        ablation="ddl",
+def test_a_choice_keeps_the_sessions_settings():
+    session = RunConfig(
         planner="expert",
-        llm={"backend": "openai", "model": "qwen", "base_url": "http://127.0.0.1:8000/v1"},
         encoder="none",
-        retrieval={"k_sim": 5, "k_cov": 1},
-        prompt_style="xicm",
-        rotation_rounding="round",
-        value="5",
+        predictor={"ablation": "bs", "retrieval": {"k_sim": 5}, "prompt_style": "xicm"},
+        codec={"rotation_rounding": "round"},
     )
-    d = m.to_dict()
-    assert Method.from_dict(d) == m and d["name"] == "recompose/ddl"
-    d["llm"]["model"] = "other"  # the dict is a copy
-    assert m.llm["model"] == "qwen"
-
-
-@pytest.mark.parametrize(
-    ("bad", "match"),
-    [
-        ({"predictor": "vla"}, "unknown predictor 'vla'; valid: icl, recompose"),
-        ({"ablation": "all"}, "unknown ablation 'all'; valid: bs, ddl, cdl, sa-icl"),
-        ({"planner": "oracle"}, "unknown planner 'oracle'; valid: llm, expert"),
-        ({"prompt_style": "chat"}, "valid: skill_augmented, xicm"),
-        ({"rotation_rounding": "ceil"}, "valid: floor, round"),
-        ({"retrieval": {"k": 3}}, "unknown retrieval settings \\['k'\\]; valid: alpha, lam"),
-        ({"retrieval": {"k_sim": -1}}, "k_sim must be an integer >= 0"),
-        ({"encoder": ""}, "encoder must be a name"),
-        ({"llm": {"backend": "gpt"}}, "unknown LLM backend 'gpt'"),
-        ({"colour": "red"}, "unknown method settings \\['colour'\\]; valid: name, predictor"),
-    ],
-)
-def test_from_dict_names_what_is_valid(bad, match):
-    with pytest.raises(DRError, match=match):
-        Method.from_dict({**METHODS["sa-icl"].to_dict(), **bad})
-
-
-def test_from_dict_refuses_a_non_mapping():
-    with pytest.raises(MethodError, match="a mapping"):
-        Method.from_dict(["sa-icl"])  # type: ignore[arg-type]
+    run = choose("recompose/ddl", session)
+    assert (run.predictor.kind, run.predictor.ablation, run.name) == ("recompose", "ddl", "recompose/ddl")
+    assert (run.planner, run.encoder, run.predictor.retrieval.k_sim) == ("expert", "none", 5)
+    assert (run.predictor.prompt_style, run.codec.rotation_rounding) == ("xicm", "round")
+    assert choose("cdl", run).name == "cdl"  # a derived name follows the new choice
 
 
 def test_llm_settings_are_assembled_once():
@@ -150,9 +120,9 @@ def _dashboard(library: Path, name: str, monkeypatch) -> list[Any]:
     """What the Rollout tab (and, for ICL methods, the Retrieval tab) runs for ``name``."""
     import dr_core.workbench.rollout as rollout_wb
     from dr_core.workbench import retrieval as retrieval_wb
-    from dr_core.workspace import BackendConfig, Workspace
+    from dr_core.workspace import Workspace
 
-    ws = Workspace(library, backends=BackendConfig(encoder="none", planner="expert"))
+    ws = Workspace(library, RunConfig(encoder="none", planner="expert"))
     ws.use_llm(_NoLLM())
     built: list[Any] = []
     try:
@@ -161,7 +131,7 @@ def _dashboard(library: Path, name: str, monkeypatch) -> list[Any]:
             job = rollout_wb.RolloutRunner(ws).start(TASK, 0, name, max_steps=1)
             job.thread.join(timeout=600)
         assert len(built) == 1, job.error
-        if parse_method(name).predictor == "icl":
+        if parse_method(name).kind == "icl":
             s = retrieval_wb.RetrievalSession(ablation=name)
             retrieval_wb.load_scene(ws, s, TASK, 0, None)
             built.append(retrieval_wb._predictor(ws, s))
@@ -182,7 +152,7 @@ def _evaluation(library: Path, name: str, tmp_path: Path, monkeypatch) -> Any:
         tasks=(TASK,),
         seeds=1,
         episodes=1,
-        predictor=m.predictor,
+        predictor=m.kind,
         planner="expert",
         grid="components",
         grid_values=(m.ablation,),
@@ -212,8 +182,8 @@ def test_the_dashboard_and_dr_eval_build_the_same_predictor(name, library, tmp_p
     for shown in _dashboard(library, name, monkeypatch):
         assert _behaviour(shown) == _behaviour(evaluated)
     expected = parse_method(name)
-    assert _behaviour(evaluated)[0] is (ICLPredictor if expected.predictor == "icl" else RetargetBaseline)
-    if expected.predictor == "recompose":
+    assert _behaviour(evaluated)[0] is (ICLPredictor if expected.kind == "icl" else RetargetBaseline)
+    if expected.kind == "recompose":
         assert evaluated.selection == expected.selection
     else:
         a = ABLATIONS[expected.ablation]
@@ -222,19 +192,15 @@ def test_the_dashboard_and_dr_eval_build_the_same_predictor(name, library, tmp_p
 
 def test_a_method_with_other_settings_changes_the_built_predictor(library):
     """The factory honours every setting: not only the ablation but retrieval and rounding."""
-    from dr_core.methods import build_planner, build_predictor, method_view
-    from dr_core.workspace import BackendConfig, Workspace
+    from dr_core.methods import build_planner, build_predictor
+    from dr_core.workspace import Workspace
 
-    ws = Workspace(library, backends=BackendConfig(encoder="none", planner="expert"))
+    ws = Workspace(library, RunConfig(encoder="none", planner="expert"))
     try:
-        m = replace(
-            METHODS["recompose"],
-            planner="expert",
-            encoder="none",
-            retrieval={"k_sim": 4},
-            rotation_rounding="round",
+        m = choose("recompose", ws.run).override(
+            predictor={"retrieval": {"k_sim": 4}}, codec={"rotation_rounding": "round"}
         )
-        view = method_view(m, ws)
+        view = ws.derive(m)
         p = build_predictor(m, view, build_planner(m, view, task=TASK, seed=0), seed=1)
         assert (p.retrieval.k_sim, p.random_seed, p.library.codec.rotation_rounding) == (4, 43, "round")
     finally:
@@ -242,18 +208,21 @@ def test_a_method_with_other_settings_changes_the_built_predictor(library):
 
 
 def test_the_embedded_model_reads_its_compact_profile():
-    from dr_core.config import RetrievalConfig
     from dr_core.methods import EMBEDDED_PROFILE, embedded_profile
 
-    paper = RetrievalConfig()
-    style, r = embedded_profile(METHODS["sa-icl"], paper)
+    paper = RunConfig()
+    style, r = embedded_profile(choose("sa-icl", paper))
     assert (style, r.k_sim, r.k_cov) == ("relative", EMBEDDED_PROFILE["k_sim"], EMBEDDED_PROFILE["k_cov"])
-    style, r = embedded_profile(METHODS["bs"], paper)  # no skills: X-ICM's prompt, the same demo count
+    assert EMBEDDED_PROFILE == {"prompt_style": "relative", "k_sim": 3, "k_cov": 1}  # the preset's
+    style, r = embedded_profile(choose("bs", paper))  # no skills: X-ICM's prompt, the same demo count
     assert (style, r.k_sim, r.k_cov) == (None, 3, 1)
-    own = replace(paper, k_sim=10, k_cov=2)
-    assert embedded_profile(METHODS["sa-icl"], own) == ("relative", own)  # the user's numbers stay
-    named = replace(METHODS["sa-icl"], prompt_style="skill_augmented")
-    assert embedded_profile(named, paper)[0] == "skill_augmented"
-    served = replace(METHODS["sa-icl"], llm={"backend": "openai", "model": "qwen", "base_url": "http://x/v1"})
-    assert embedded_profile(served, paper) == (None, paper)  # a real model reads the paper's prompt
-    assert embedded_profile(METHODS["recompose"], paper) == (None, paper)
+    own = paper.override(predictor={"retrieval": {"k_sim": 10, "k_cov": 2}})
+    assert embedded_profile(own) == ("relative", own.predictor.retrieval)  # the user's numbers stay
+    named = paper.override(predictor={"prompt_style": "skill_augmented"})
+    assert embedded_profile(named)[0] == "skill_augmented"
+    served = paper.override(llm={"backend": "openai", "model": "qwen", "base_url": "http://x/v1"})
+    assert embedded_profile(served) == (
+        None,
+        paper.predictor.retrieval,
+    )  # a real model reads the paper's prompt
+    assert embedded_profile(choose("recompose", paper)) == (None, paper.predictor.retrieval)

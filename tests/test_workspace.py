@@ -6,9 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from dr_core.methods import MethodError, build_planner, build_predictor, session_method
+from dr_core.methods import build_planner, build_predictor, choose
 from dr_core.recompose.predictors import PredictorError
-from dr_core.workspace import BackendConfig, Workspace
+from dr_core.run_config import RunConfig, RunConfigError
+from dr_core.workspace import Workspace
 
 SHIPPED = Path(__file__).resolve().parents[1] / "assets" / "library"
 
@@ -19,13 +20,13 @@ def ws(tmp_path):
         pytest.skip("no shipped library")
     from dr_core.data.paths import copy_library
 
-    w = Workspace(copy_library(SHIPPED, tmp_path / "library"), backends=BackendConfig(planner="expert"))
+    w = Workspace(copy_library(SHIPPED, tmp_path / "library"), RunConfig(planner="expert"))
     yield w
     w.close()
 
 
 def test_views_share_demos_and_models(ws):
-    view = ws.derive(backends=BackendConfig(encoder="none", planner="expert"))
+    view = ws.derive(RunConfig(encoder="none", planner="expert"))
     assert view.demos() is ws.demos()
     ws.invalidate()
     assert view.generation == ws.generation == 1 and view.demos() is ws.demos()
@@ -50,7 +51,7 @@ def small_library(tmp_path):
 
 def test_features_are_computed_once_and_cached_on_disk(small_library):
     pytest.importorskip("torch")
-    ws = Workspace(small_library, backends=BackendConfig(planner="expert"))
+    ws = Workspace(small_library, RunConfig(planner="expert"))
     f = ws.features()
     assert f.shape == (len(ws.demos()), 1280) == (8, 1280)
     assert ws.features() is f
@@ -67,7 +68,7 @@ def test_a_parallel_evaluation_encodes_the_library_before_its_workers_start(smal
 
     cfg = EvalConfig(library=str(small_library), tasks=("close_drawer",), predictor="recompose")
     encode_library_once(cfg, make_grid(cfg))
-    ws = Workspace(small_library, backends=BackendConfig(planner="expert"))  # as a worker opens it
+    ws = Workspace(small_library, RunConfig(planner="expert"))  # as a worker opens it
 
     def encode(self, images):
         raise AssertionError(f"a worker encoded {len(images)} library image(s) again")
@@ -84,35 +85,33 @@ def test_expert_plan_and_predictors(ws):
     plan = ws.expert_plan(task, 0)
     assert plan and all(hasattr(s, "verb") for s in plan)
     assert ws.expert_plan(task, 0) is plan  # cached
-    view = ws.derive(backends=BackendConfig(encoder="none", planner="expert"))
-    method = session_method("recompose", view)
+    view = ws.derive(RunConfig(encoder="none", planner="expert"))
+    method = choose("recompose", view.run)
     rec = build_predictor(method, view, build_planner(method, view, task=task, seed=0))
     assert rec.name == "recompose" and rec.selection == "dual"
-    with pytest.raises(MethodError, match="valid: bs, ddl, cdl, sa-icl, recompose"):
-        session_method("magic", view)
+    with pytest.raises(RunConfigError, match="valid: bs, ddl, cdl, sa-icl, recompose"):
+        choose("magic", view.run)
     with pytest.raises(PredictorError, match="needs the task"):
         build_planner(method, view)
     with pytest.raises(Exception, match="valid: llm, expert"):
-        BackendConfig(planner="oracle")
+        RunConfig(planner="oracle")
 
 
 def test_the_recomposer_honours_its_ablation(ws):
     """The dashboard's recomposer once ignored the ablation the evaluation honoured."""
     from dr_core.envs import task_names
 
-    view = ws.derive(backends=BackendConfig(encoder="none", planner="expert"))
-    method = session_method("recompose/bs", view)
+    view = ws.derive(RunConfig(encoder="none", planner="expert"))
+    method = choose("recompose/bs", view.run)
     planner = build_planner(method, view, task=task_names("unseen")[0], seed=0)
     rec = build_predictor(method, view, planner)
     assert (rec.selection, rec.name) == ("random", "recompose/bs")
 
 
 def test_the_embedded_model_plans_untuned_while_a_given_client_serves_both(ws):
-    from dataclasses import replace
-
-    view = ws.derive(backends=replace(ws.backends, llm={"backend": "embedded"}))
+    view = ws.derive(ws.run.override(llm={"backend": "embedded"}))
     assert view.planner_spec() == {"backend": "embedded", "model": "untuned"}
-    other = ws.derive(backends=replace(ws.backends, llm={"backend": "openai", "model": "qwen"}))
+    other = ws.derive(ws.run.override(llm={"backend": "openai", "model": "qwen"}))
     assert other.planner_spec() == {"backend": "openai", "model": "qwen"}  # only the embedded one
     actor, planner = object(), object()
     view.use_llm(actor)  # a test's scripted client: the planner uses it too

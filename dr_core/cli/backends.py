@@ -1,16 +1,18 @@
 """The backend flags (LLM, encoder, planner) that ``dr rollout``, ``dr eval`` and the dashboard
-(``app.py``) share, declared once, and the :class:`BackendConfig` they give."""
+(``app.py``) share, declared once, and the :class:`~dr_core.run_config.RunConfig` that a
+command's flags declare (:func:`run_from_args`)."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
+from dr_core.config import DRConfig
 from dr_core.llm.embedded import RUNTIMES
 from dr_core.llm.recording import RECORD_MODES
-from dr_core.methods import PLANNERS, llm_settings
+from dr_core.methods import llm_settings
 from dr_core.recompose.prompting import PROMPT_STYLES
-from dr_core.workspace import BackendConfig
+from dr_core.run_config import PLANNERS, RunConfig
 
 
 def add_backend_arguments(
@@ -68,9 +70,11 @@ def add_backend_arguments(
         )
 
 
-def backends_from_args(args: argparse.Namespace, *, isolation: str = "none") -> BackendConfig:
-    """The backends of the parsed flags; ``isolation="auto"`` (the dashboard's) runs native
-    runtimes in a worker process, so a crash there cannot stop the server."""
+def run_from_args(args: argparse.Namespace, *, isolation: str = "none") -> RunConfig:
+    """The run that a command's parsed flags declare: the backend flags, and where the command
+    has them ``--predictor``, ``--ablation``, ``--prompt-style`` and the hyperparameters
+    (``--config`` and its flags). ``isolation="auto"`` (the dashboard's) runs native runtimes in
+    a worker process, so a crash there cannot stop the server."""
     llm = llm_settings(
         args.llm,
         model=args.llm_model,
@@ -80,4 +84,12 @@ def backends_from_args(args: argparse.Namespace, *, isolation: str = "none") -> 
         record_path=getattr(args, "record", None),
         record_mode=getattr(args, "record_mode", "auto"),
     )
-    return BackendConfig(llm=llm, encoder=args.encoder, planner=args.planner)
+    predictor = {
+        key: getattr(args, flag)
+        for flag, key in (("predictor", "kind"), ("ablation", "ablation"), ("prompt_style", "prompt_style"))
+        if getattr(args, flag, None) is not None
+    }
+    run = RunConfig(llm=llm, encoder=args.encoder, planner=args.planner, predictor=predictor)
+    if hasattr(args, "config"):
+        run = run.with_dr_config(DRConfig.from_cli(args))
+    return run

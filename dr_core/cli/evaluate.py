@@ -17,13 +17,13 @@ import json
 import sys
 from pathlib import Path
 
-from dr_core.cli.backends import add_backend_arguments, backends_from_args
+from dr_core.cli.backends import add_backend_arguments, run_from_args
 from dr_core.config import DRConfig
 from dr_core.data.paths import default_library_path
 from dr_core.evaluation.exceptions import EvalError
 from dr_core.evaluation.grids import GRIDS
 from dr_core.llm.recording import RECORD_MODES
-from dr_core.methods import PREDICTORS
+from dr_core.run_config import PREDICTORS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -120,7 +120,7 @@ def _config(args: argparse.Namespace):
         raise EvalError(
             "dr eval records LLM replies into RUN_DIR/llm itself; drop --record (keep --record-mode)"
         )
-    backends = backends_from_args(args)
+    run = run_from_args(args)
     return EvalConfig(
         library=str((args.library or default_library_path()).resolve()),
         tasks=args.tasks,
@@ -128,17 +128,17 @@ def _config(args: argparse.Namespace):
         episodes=args.episodes,
         max_steps=args.max_steps,
         requery_every=args.requery_every,
-        predictor=args.predictor,
-        planner=backends.planner,
+        predictor=run.predictor.kind,
+        planner=run.planner,
         grid=args.grid,
         grid_values=tuple(v.strip() for v in args.values.split(",") if v.strip()) if args.values else (),
-        ablation=args.ablation,
-        encoder=backends.encoder,
-        llm=dict(backends.llm),
-        dr=DRConfig.from_cli(args).to_dict(),
+        ablation=run.predictor.ablation,
+        encoder=run.encoder,
+        llm=dict(run.llm),
+        dr=run.dr_config.to_dict(),
         env=args.env,
         test_set=str(args.test_set.resolve()) if args.test_set else "",
-        prompt_style=args.prompt_style,
+        prompt_style=run.predictor.prompt_style,
         pose_jitter_mm=args.pose_jitter_mm,
         oracle_row=not args.no_oracle_row,
     )

@@ -84,9 +84,10 @@ def run(args: argparse.Namespace) -> int:
         except (OSError, ValueError) as e:
             raise LibraryError(f"cannot read features {args.features}: {e}") from None
     if features is None and args.query_demo is not None and args.library.is_dir() and args.encoder != "none":
-        from dr_core.workspace import BackendConfig, Workspace
+        from dr_core.run_config import RunConfig
+        from dr_core.workspace import Workspace
 
-        ws = Workspace(args.library, cfg, BackendConfig(encoder=args.encoder))
+        ws = Workspace(args.library, RunConfig(encoder=args.encoder).with_dr_config(cfg))
         try:
             features = ws.features()
         finally:

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import replace
 from pathlib import Path
 
-from dr_core.cli.backends import add_backend_arguments, backends_from_args
+from dr_core.cli.backends import add_backend_arguments, run_from_args
 from dr_core.config import DRConfig
 from dr_core.data.paths import default_library_path
-from dr_core.methods import ABLATIONS, PREDICTORS
+from dr_core.retrieve.selection import ABLATIONS
 from dr_core.rollout import run_episode
+from dr_core.run_config import PREDICTORS
 from dr_core.workspace import Workspace
 
 
@@ -58,10 +58,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from dr_core.decompose.skills import parse_plan
-    from dr_core.methods import Method, build, method_view, session_method
+    from dr_core.methods import build
 
-    cfg = DRConfig.from_cli(args)
-    ws = Workspace(args.library or default_library_path(), cfg, backends_from_args(args))
+    cfg = run_from_args(args)
+    ws = Workspace(args.library or default_library_path(), cfg)
     try:
         env = ws.make_env(args.task, args.env)
         try:
@@ -73,11 +73,9 @@ def run(args: argparse.Namespace) -> int:
             env.close()
             raise
         try:
-            method = session_method(Method(predictor=args.predictor, ablation=args.ablation), ws)
-            method = replace(method, prompt_style=args.prompt_style)
             _, predictor = build(
-                method,
-                method_view(method, ws),
+                cfg,
+                ws,
                 plan=parse_plan(args.plan) if args.plan else None,
                 task=args.task,
                 episode_seed=args.seed,

@@ -13,6 +13,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from dr_core.recompose.prompting import PROMPT_STYLES
+from dr_core.training.recipe import TrainingRecipe
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train-embedded", help="meta-train the embedded LLM (LoRA) on seen-task episodes")
@@ -24,13 +27,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lr", type=float, default=2e-4)
     p.add_argument("--rank", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--k-sim", type=int, default=3)
-    p.add_argument("--k-cov", type=int, default=1)
+    recipe = TrainingRecipe()  # its defaults: the embedded preset's prompt and demo counts
+    p.add_argument("--k-sim", type=int, default=recipe.k_sim)
+    p.add_argument("--k-cov", type=int, default=recipe.k_cov)
     p.add_argument(
         "--style",
-        default="relative",
-        help="prompt style of the episodes (relative: the embedded model's compact prompt; "
-        "skill_augmented; xicm)",
+        default=recipe.style,
+        choices=PROMPT_STYLES,
+        help=f"prompt style of the episodes (default {recipe.style}: the embedded model's compact "
+        "prompt; skill_augmented; xicm)",
     )
     p.add_argument("--max-tokens", type=int, default=1536)
     p.add_argument("--eval-every", type=int, default=25)
@@ -46,7 +51,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from dr_core.data.paths import shipped_library_path
     from dr_core.data.store import load_library
-    from dr_core.training.recipe import TrainingRecipe
     from dr_core.training.train import TrainConfig, train_embedded
 
     recipe = TrainingRecipe(

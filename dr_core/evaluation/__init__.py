@@ -21,7 +21,8 @@ from dr_core.evaluation.protocol import (
 from dr_core.evaluation.report import build_report, summarize, to_markdown, write_report
 from dr_core.evaluation.runner import EpisodeWorker, RunOutcome, WorkUnit, run_evaluation, work_units
 from dr_core.evaluation.store import EpisodeRow, RunStore, code_version, record_path
-from dr_core.methods import Method, build_predictor
+from dr_core.methods import build_predictor
+from dr_core.run_config import RunConfig
 
 __all__ = [
     "COMPONENTS",
@@ -30,7 +31,7 @@ __all__ = [
     "EpisodeWorker",
     "EvalConfig",
     "EvalError",
-    "Method",
+    "RunConfig",
     "RunOutcome",
     "RunStore",
     "TestEpisode",

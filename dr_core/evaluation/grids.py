@@ -1,4 +1,5 @@
-"""The named ablation grids of the paper, each a list of :class:`Method` built from one config.
+"""The named ablation grids of the paper, each a list of overrides of one run (an
+:class:`EvalConfig`'s :attr:`~dr_core.evaluation.protocol.EvalConfig.run`).
 
 =============  ==========================================================================
 grid           methods
@@ -23,7 +24,8 @@ from dataclasses import replace
 from typing import Any
 
 from dr_core.evaluation.exceptions import EvalError
-from dr_core.methods import ABLATIONS, Method, MethodError
+from dr_core.retrieve.selection import ABLATIONS
+from dr_core.run_config import RunConfig, RunConfigError
 
 GRIDS = ("components", "demos", "coverage", "encoder", "llm")
 COMPONENTS = tuple(ABLATIONS)  # the paper's component table, in its order
@@ -67,33 +69,27 @@ def _serves_tuned(llm: dict[str, Any]) -> bool:
     return adapter is not None
 
 
-def make_grid(config: Any) -> list[Method]:
-    """The methods of ``config.grid`` (an :class:`EvalConfig`), in the paper's order."""
+def make_grid(config: Any) -> list[RunConfig]:
+    """The runs of ``config.grid`` (an :class:`EvalConfig`), in the paper's order: each grid
+    value is an override of ``config.run``."""
     grid, kind = config.grid, config.predictor
     if grid not in GRIDS:
         raise EvalError(f"unknown grid {grid!r}; valid: {', '.join(GRIDS)}")
     values = config.grid_values or DEFAULT_VALUES[grid]
     if grid == "components" and kind == "recompose" and not config.grid_values:
         values = COMPONENTS[:3]
-    base = {
-        "predictor": kind,
-        "ablation": config.ablation,
-        "encoder": config.encoder,
-        "llm": dict(config.llm),
-        "planner": getattr(config, "planner", "llm"),
-        "prompt_style": getattr(config, "prompt_style", None),
-    }
+    base = config.run
     try:
-        out = [_method(grid, kind, v, base) for v in values]
-    except MethodError as e:
+        out = [_row(grid, kind, v, base) for v in values]
+    except RunConfigError as e:
         raise EvalError(f"grid {grid!r}: {e}") from None
     untuned = []
-    if grid == "components" and kind == "icl" and _serves_tuned(base["llm"]) and "sa-icl" in values:
+    if grid == "components" and kind == "icl" and _serves_tuned(dict(base.llm)) and "sa-icl" in values:
         # The untuned embedded model as a row of its own, beside the tuned default.
-        sa = next(m for m in out if m.ablation == "sa-icl")
+        sa = next(m for m in out if m.predictor.ablation == "sa-icl")
         untuned = [replace(sa, name="sa-icl (untuned)", llm={**sa.llm, "model": "untuned"})]
-    if out and base["planner"] == "llm" and getattr(config, "oracle_row", False):
-        if getattr(config, "env", "mujoco") == "mujoco":  # RLBench has no expert labels to plan with
+    if out and base.planner == "llm" and getattr(config, "oracle_row", False):
+        if base.env == "mujoco":  # RLBench has no expert labels to plan with
             # The grid's last (fullest) method once more on the oracle plan: its own row, so
             # an LLM-planned number is never read against an oracle-planned one unawares.
             last = out[-1]
@@ -105,19 +101,22 @@ def make_grid(config: Any) -> list[Method]:
     return out
 
 
-def _method(grid: str, kind: str, v: str, base: dict[str, Any]) -> Method:
-    """The method of one grid value ``v``."""
+def _row(grid: str, kind: str, v: str, base: RunConfig) -> RunConfig:
+    """The run of one grid value ``v``."""
     if grid == "components":
         if v not in COMPONENTS:
             raise EvalError(f"grid 'components' takes {', '.join(COMPONENTS)}, got {v!r}")
-        return Method(name=f"{kind}/{v}" if kind == "recompose" else v, value=v, **{**base, "ablation": v})
+        name = f"{kind}/{v}" if kind == "recompose" else v
+        return base.override(name=name, value=v, predictor={"ablation": v})
     if grid == "demos":
         n = _int_value(grid, v, 0, 100)
         k_cov = min(3, n)
-        return Method(name=f"demos={n}", value=str(n), retrieval={"k_sim": n - k_cov, "k_cov": k_cov}, **base)
+        retrieval = {"k_sim": n - k_cov, "k_cov": k_cov}
+        return base.override(name=f"demos={n}", value=str(n), predictor={"retrieval": retrieval})
     if grid == "coverage":
         n = _int_value(grid, v, 0, 20)
-        return Method(name=f"k_cov={n}", value=str(n), retrieval={"k_sim": 20 - n, "k_cov": n}, **base)
+        retrieval = {"k_sim": 20 - n, "k_cov": n}
+        return base.override(name=f"k_cov={n}", value=str(n), predictor={"retrieval": retrieval})
     if grid == "encoder":
-        return Method(name=f"encoder={v}", value=v, **{**base, "encoder": v})
-    return Method(name=f"llm={v}", value=v, **{**base, "llm": _llm_spec(v)})
+        return base.override(name=f"encoder={v}", value=v, encoder=v)
+    return base.override(name=f"llm={v}", value=v, llm=_llm_spec(v))

@@ -21,7 +21,9 @@ import numpy as np
 
 from dr_core.config import DRConfig
 from dr_core.evaluation.exceptions import EvalError
-from dr_core.methods import ABLATIONS, PLANNERS, PREDICTORS, RANDOM_SEED_BASE
+from dr_core.methods import RANDOM_SEED_BASE
+from dr_core.retrieve.selection import ABLATIONS
+from dr_core.run_config import PLANNERS, PREDICTORS, PredictorConfig, RunConfig
 
 EPISODE_SEED_BASE = 10_000  # far from the library builder's demo seeds, so no test scene is a demo's
 
@@ -169,6 +171,25 @@ class EvalConfig:
     @property
     def dr_config(self) -> DRConfig:
         return DRConfig.from_dict(self.dr)
+
+    @property
+    def run(self) -> RunConfig:
+        """The run that every method of the grid overrides (:func:`dr_core.evaluation.grids.make_grid`)."""
+        dr = self.dr_config
+        return RunConfig(
+            env=self.env,
+            library=self.library,
+            planner=self.planner,
+            predictor=PredictorConfig(
+                kind=self.predictor,
+                ablation=self.ablation,
+                prompt_style=self.prompt_style,
+                retrieval=dr.retrieval,
+            ),
+            llm=self.llm,
+            encoder=self.encoder,
+            codec=dr.codec,
+        )
 
     def to_dict(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in fields(self)}

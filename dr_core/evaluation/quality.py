@@ -23,7 +23,7 @@ import numpy as np
 from dr_core.evaluation.grids import make_grid
 from dr_core.evaluation.protocol import EvalConfig, draw_test_episodes
 from dr_core.evaluation.report import task_level
-from dr_core.methods import RANDOM_SEED_BASE, Method, build_planner
+from dr_core.methods import RANDOM_SEED_BASE, build_planner
 from dr_core.retrieve import coverage_tokens
 from dr_core.retrieve.selection import select_demos
 
@@ -101,11 +101,10 @@ def _recall(target: set[str], demos: list[Any], chosen: list[int]) -> float:
 
 def _configurations(config: EvalConfig) -> list[dict[str, Any]]:
     """The distinct retrieval settings of the grid's methods (sa-icl retrieves as cdl does)."""
-    base = config.dr_config.retrieval
     out: dict[tuple[str, int, int], dict[str, Any]] = {}
     for m in make_grid(config):
-        r = replace(base, **dict(m.retrieval))
-        selection = m.selection if config.grid == "components" else "dual"
+        r = m.predictor.retrieval
+        selection = m.predictor.selection if config.grid == "components" else "dual"
         key = (selection, r.k_sim, r.k_cov)
         out.setdefault(key, {"name": m.name, "selection": selection, "k_sim": r.k_sim, "k_cov": r.k_cov})
     return list(out.values())
@@ -113,13 +112,9 @@ def _configurations(config: EvalConfig) -> list[dict[str, Any]]:
 
 def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str, Any]:
     """Recall and plan match per task, level and overall, for each retrieval configuration."""
-    from dr_core.workspace import BackendConfig, Workspace
+    from dr_core.workspace import Workspace
 
-    ws = workspace or Workspace(
-        config.library,
-        config.dr_config,
-        BackendConfig(llm=config.llm, encoder=config.encoder, planner=config.planner),
-    )
+    ws = workspace or Workspace(config.library, config.run)
     demos = ws.demos()
     library = ws.skill_library()
     configs = _configurations(config)
@@ -149,9 +144,7 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
             for ep in draw_test_episodes(task, config.episodes, config.episode_seed_base):
                 descriptions, obs = env.reset(state=ep.state)
                 expert = ws.expert_plan(task, ep.env_seed, ep.variation)
-                planner = build_planner(
-                    Method(planner=config.planner), ws, task=task, seed=ep.env_seed, variation=ep.variation
-                )
+                planner = build_planner(config.run, ws, task=task, seed=ep.env_seed, variation=ep.variation)
                 try:
                     plan = list(planner.plan(descriptions[0] if descriptions else "", obs))
                 except Exception:  # noqa: BLE001 - a failed plan retrieves with nothing

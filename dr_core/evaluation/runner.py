@@ -20,7 +20,7 @@ import traceback
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +29,8 @@ from dr_core.evaluation.grids import make_grid
 from dr_core.evaluation.protocol import EvalConfig, TestEpisode, load_or_draw_test_episodes
 from dr_core.evaluation.store import HARNESS_ERROR, EpisodeRow, RunStore, record_path
 from dr_core.llm.recording import RECORD_MODES
-from dr_core.methods import Method, build, method_view
+from dr_core.methods import build
+from dr_core.run_config import RunConfig
 
 RAY_INSTALL = "pip install 'ray[default]'"
 
@@ -61,7 +62,7 @@ class RunOutcome:
     ray_nodes: tuple[str, ...] = ()  # ids of the Ray nodes that ran this call's episodes
 
 
-def work_units(config: EvalConfig, methods: list[Method]) -> list[WorkUnit]:
+def work_units(config: EvalConfig, methods: list[RunConfig]) -> list[WorkUnit]:
     """Every unit of a run, scene by scene (so a partial run compares all methods on the same
     scenes), and within a scene method by method, its seeds in a row (shared prompt prefixes)."""
     return [
@@ -89,18 +90,14 @@ class EpisodeWorker:
     """Runs units for one run: one workspace, the stored scenes, an env per task."""
 
     def __init__(self, config: EvalConfig, run_dir: str | Path, record_mode: str = "auto", llm: Any = None):
-        from dr_core.workspace import BackendConfig, Workspace
+        from dr_core.workspace import Workspace
 
         self.config = config
         self.run_dir = Path(run_dir)
         self.record_mode = record_mode
         self.methods = {m.name: m for m in make_grid(config)}
         self.episodes: dict[str, list[TestEpisode]] = load_or_draw_test_episodes(run_dir, config)
-        self.workspace = Workspace(
-            config.library,
-            config.dr_config,
-            BackendConfig(llm=config.llm, encoder=config.encoder, planner=config.planner),
-        )
+        self.workspace = Workspace(config.library, config.run)
         self._llm = llm  # an injected client (tests, custom backends): in-process runs only
         self._memos: dict[str, Any] = {}  # one greedy-reply memo per LLM of the grid
         self._envs: dict[tuple[str, bool], Any] = {}
@@ -136,21 +133,21 @@ class EpisodeWorker:
             self._memos[key] = MemoClient(build())
         return self._memos[key]
 
-    def _view(self, m: Method, unit: WorkUnit) -> Any:
+    def _view(self, m: RunConfig, unit: WorkUnit) -> Any:
         from dr_core.llm.recording import RecordingClient
 
         # Native runtimes answer from a worker process: a llama.cpp crash fails one episode
         # (its row records the error and --resume retries it), not the whole run.
-        view = method_view(replace(m, llm={"isolation": "auto", **m.llm}), self.workspace)
-        backends = view.backends
+        view = self.workspace.derive(m.override(llm={"isolation": "auto", **m.llm}))
+        run = view.run
         if m.uses_llm_for_actions or m.planner == "llm":
             # The model is built once per worker, behind one memo of greedy replies (the same
             # prompt under another seed is answered once); each episode gets its own reply file.
             inner = self._memo(m.llm, lambda: self._llm if self._llm is not None else view.llm())
             path = record_path(self.run_dir, m.name, unit.task, unit.episode, unit.seed)
-            planner_spec, own_spec = view.planner_spec(), dict(backends.llm)
+            planner_spec, own_spec = view.planner_spec(), dict(run.llm)
             llm = {**m.llm, "record_path": str(path), "record_mode": self.record_mode}
-            view = view.derive(backends=replace(backends, llm=llm))
+            view = view.derive(run.override(llm=llm))
             view.use_llm(RecordingClient(inner, path, mode=self.record_mode))
             if m.planner == "llm" and planner_spec != own_spec and self._llm is None:
                 # The planner's own model (the untuned embedded one): its own memo and replies.
@@ -158,7 +155,7 @@ class EpisodeWorker:
                 # that acts with the untuned model shares these replies.
                 planner = self._memo(
                     {**m.llm, "model": planner_spec["model"]},
-                    lambda: view.derive(backends=replace(backends, llm=planner_spec)).llm(),
+                    lambda: view.derive(run.override(llm=planner_spec)).llm(),
                 )
                 ppath = path.with_name(f"{path.stem}.planner{path.suffix}")
                 view.use_planner_llm(RecordingClient(planner, ppath, mode=self.record_mode))
@@ -485,14 +482,14 @@ def run_evaluation(
         store.close()
 
 
-def encode_library_once(config: EvalConfig, methods: list[Method]) -> None:
+def encode_library_once(config: EvalConfig, methods: list[RunConfig]) -> None:
     """Compute the library's features for each encoder of the grid into its feature cache, so
     that the workers (or Ray nodes, sharing the library's folder) load them instead of each
     encoding the whole library at once."""
-    from dr_core.workspace import BackendConfig, Workspace
+    from dr_core.workspace import Workspace
 
     for encoder in sorted({m.encoder for m in methods} - {"none"}):
-        ws = Workspace(config.library, config.dr_config, BackendConfig(encoder=encoder, planner="expert"))
+        ws = Workspace(config.library, config.run.override(encoder=encoder, planner="expert"))
         try:
             ws.features()
         finally:

@@ -23,19 +23,24 @@ from dr_core.recompose.prompting.icl import PromptExample, PromptQuery, build_pr
 from dr_core.recompose.prompting.observation import keyframe_observation_text, scene_voxels
 from dr_core.recompose.prompting.relative import demo_steps, step_line
 from dr_core.retrieve import DualLibraryRetriever
+from dr_core.run_config import PRESETS
 
 
 class RecipeError(DRError, ValueError):
     """A training recipe that cannot be built, or one that would leak unseen tasks."""
 
 
+# The embedded model is trained on the prompt it reads at inference: the embedded preset's.
+_EMBEDDED = PRESETS["embedded"].predictor
+
+
 @dataclass(frozen=True, kw_only=True)
 class TrainingRecipe:
     """What a training run is made of (recorded beside the weights, so a run can be redone)."""
 
-    k_sim: int = 3  # small models get short prompts: a few demos, as at their inference
-    k_cov: int = 1
-    style: str = "relative"  # the embedded model's compact prompt (recompose/prompting/relative.py)
+    k_sim: int = _EMBEDDED.retrieval.k_sim
+    k_cov: int = _EMBEDDED.retrieval.k_cov
+    style: str = _EMBEDDED.prompt_style or "relative"
     seed: int = 0
     validation_tasks: tuple[str, ...] = ()  # seen tasks held out for model selection
     retrieval: dict[str, Any] = field(default_factory=dict)  # other RetrievalConfig fields

@@ -356,18 +356,19 @@ def _llm_text(spec: dict[str, Any]) -> str:
 def configuration(ws: Any, ablation: str) -> tuple[tuple[str, str], ...]:
     """The settings a ranking, prompt and reply depend on: the ablation, the LLM, the encoder,
     the retrieval hyperparameters (the Settings tab's) and the rotation rounding."""
-    from dr_core.methods import session_method
+    from dr_core.methods import choose
 
-    m = session_method(ablation, ws)
-    items = [("configuration", m.ablation), ("LLM", _llm_text(dict(m.llm))), ("encoder", m.encoder)]
-    items += [(k, str(v)) for k, v in sorted(m.retrieval.items())]
-    items.append(("rotation rounding", str(m.rotation_rounding)))
+    run = choose(ablation, ws.run)
+    items = [("configuration", run.predictor.ablation), ("LLM", _llm_text(dict(run.llm)))]
+    items.append(("encoder", run.encoder))
+    items += [(k, str(v)) for k, v in sorted(vars(run.predictor.retrieval).items())]
+    items.append(("rotation rounding", str(run.codec.rotation_rounding)))
     return tuple(items)
 
 
 def planner_configuration(ws: Any) -> tuple[tuple[str, str], ...]:
     """The settings a planner's plan depends on (the planner, and the planning LLM)."""
-    planner = str(ws.backends.planner)
+    planner = str(ws.run.planner)
     items = [("planner", planner)]
     if planner != "expert":
         items.append(("planner LLM", _llm_text(ws.planner_spec())))
@@ -568,12 +569,10 @@ def _require_scene(s: RetrievalSession, sel: Selection | None = None) -> None:
 def _predictor(ws: Any, s: RetrievalSession) -> ICLPredictor:
     """The session's method (its ablation with the Settings tab's backends) on the session's
     plan, built by the one factory ``dr eval`` uses."""
-    from dr_core.methods import build, method_view, session_method
+    from dr_core.methods import build, choose
 
-    method = session_method(s.ablation, ws)
-    _, predictor = build(
-        method, method_view(method, ws), plan=s.plan or [], plan_source=s.plan_source or "given"
-    )
+    run = choose(s.ablation, ws.run)
+    _, predictor = build(run, ws.derive(run), plan=s.plan or [], plan_source=s.plan_source or "given")
     return predictor
 
 
@@ -584,16 +583,16 @@ def _query(s: RetrievalSession) -> PredictorQuery:
 def run_planner(ws: Any, s: RetrievalSession, sel: Selection | None = None) -> str:
     """Predict S_hat with the configured planner; returns the plan text."""
     _require_scene(s, sel)
-    from dr_core.methods import build_planner, method_view, session_method
+    from dr_core.methods import build_planner, choose
 
     assert s.scene is not None
-    method = session_method(s.ablation, ws)
-    view = method_view(method, ws)
-    if method.planner == "expert":
+    run = choose(s.ablation, ws.run)
+    view = ws.derive(run)
+    if run.planner == "expert":
         _step(f"the oracle plan: labelling the scripted expert's episode of {s.scene}")
     else:
         _step("building the planning agent (its prompt's examples from the library)")
-    planner = build_planner(method, view, task=s.task, seed=s.seed, variation=s.variation)
+    planner = build_planner(run, view, task=s.task, seed=s.seed, variation=s.variation)
     llm = getattr(planner, "llm", None)
     if llm is not None:
         _uses(llm)
@@ -649,7 +648,7 @@ def retrieve(ws: Any, s: RetrievalSession) -> tuple[list[list[Any]], dict[str, A
             "(the ranking scores each demo's skills against the plan)"
         )
     basis = _basis(ws, s)
-    encoder = getattr(getattr(ws, "backends", None), "encoder", "none")
+    encoder = getattr(getattr(ws, "run", None), "encoder", "none")
     _step(
         f"ranking {len(p.library.demos)} demos: "
         + ("" if encoder == "none" else f"encoding the query scene ({encoder}), ")

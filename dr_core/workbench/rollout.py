@@ -379,15 +379,17 @@ class RolloutRunner:
             # The method: a registry name (sa-icl, bs, recompose, ...) or icl/recompose with an
             # ablation, on the Settings tab's backends, built by the factory dr eval uses.
             from dr_core import methods
+            from dr_core.run_config import PREDICTORS, PredictorConfig
 
             say(f"building the predictor {predictor}")
-            if predictor in methods.PREDICTORS:
-                chosen = methods.Method(predictor=predictor, ablation=ablation or "sa-icl")
+            if predictor in PREDICTORS:
+                chosen = PredictorConfig(kind=predictor, ablation=ablation or "sa-icl")
             else:
                 chosen = methods.parse_method(predictor)
-            method = methods.session_method(chosen, self.ws)
-            view = methods.method_view(method, self.ws)
-            planner, pred = methods.build(method, view, task=task, episode_seed=seed, variation=variation)
+            run = methods.choose(chosen, self.ws.run)
+            planner, pred = methods.build(
+                run, self.ws.derive(run), task=task, episode_seed=seed, variation=variation
+            )
         except DRError:
             env.close()
             raise

@@ -7,7 +7,8 @@ from dataclasses import replace
 import pytest
 
 from dr_core.evaluation import EvalConfig, make_grid
-from dr_core.methods import Method, MethodError, build_planner, build_predictor
+from dr_core.methods import build_planner, build_predictor
+from dr_core.run_config import RunConfig, RunConfigError
 
 
 def cfg(**kw):
@@ -32,7 +33,7 @@ def test_component_grid_follows_the_paper():
 
 def test_demo_and_coverage_grids_split_k_sim_and_k_cov():
     demos = make_grid(cfg(grid="demos", oracle_row=False))
-    assert [(m.retrieval["k_sim"], m.retrieval["k_cov"]) for m in demos] == [
+    assert [(m.predictor.retrieval.k_sim, m.predictor.retrieval.k_cov) for m in demos] == [
         (0, 0),
         (2, 3),
         (7, 3),
@@ -40,7 +41,9 @@ def test_demo_and_coverage_grids_split_k_sim_and_k_cov():
         (17, 3),
     ]
     cov = make_grid(cfg(grid="coverage", oracle_row=False))
-    assert [(m.retrieval["k_sim"], m.retrieval["k_cov"]) for m in cov] == [(20 - k, k) for k in range(5)]
+    assert [(m.predictor.retrieval.k_sim, m.predictor.retrieval.k_cov) for m in cov] == [
+        (20 - k, k) for k in range(5)
+    ]
     assert [m.encoder for m in make_grid(cfg(grid="encoder", oracle_row=False))] == [
         "efficientnet-lite0",
         "none",
@@ -81,31 +84,35 @@ def _query(ws, task="close_drawer"):
 
 
 def test_zero_demos_is_a_zero_shot_prompt(shipped_copy, hashed_llm):
-    from dr_core.workspace import BackendConfig, Workspace
+    from dr_core.run_config import RunConfig
+    from dr_core.workspace import Workspace
 
     c = replace(cfg(grid="demos"), library=str(shipped_copy))
     zero = make_grid(c)[0]
-    ws = Workspace(shipped_copy, zero.dr_config(c.dr_config), BackendConfig(encoder="none", planner="expert"))
+    ws = Workspace(shipped_copy, zero.override(encoder="none", planner="expert"))
     llm = hashed_llm()
     ws.use_llm(llm)
-    planner = build_planner(Method(planner="expert"), ws, task="close_drawer", seed=10_000)
+    planner = build_planner(RunConfig(planner="expert"), ws, task="close_drawer", seed=10_000)
     d = build_predictor(zero, ws, planner, seed=0).predict(_query(ws))
     sections = [s["kind"] for s in d.trace.prompt["sections"]]
     assert sections == ["system", "query"] and d.ok and llm.calls == 1
 
 
 def test_recomposer_component_switches_change_the_demo_selection(shipped_copy):
-    from dr_core.workspace import BackendConfig, Workspace
+    from dr_core.run_config import RunConfig
+    from dr_core.workspace import Workspace
 
     c = replace(cfg(predictor="recompose"), library=str(shipped_copy))
-    ws = Workspace(shipped_copy, c.dr_config, BackendConfig(encoder="none", planner="expert"))
-    planner = build_planner(Method(planner="expert"), ws, task="close_drawer", seed=10_000)
+    ws = Workspace(shipped_copy, RunConfig(encoder="none", planner="expert").with_dr_config(c.dr_config))
+    planner = build_planner(RunConfig(planner="expert"), ws, task="close_drawer", seed=10_000)
     q = _query(ws)
     sel = {}
     for m in make_grid(c):
         r = build_predictor(m, ws, planner, seed=0).predict(q).trace.retrieval
-        assert r["selection"] == {"bs": "random", "ddl": "dynamic", "cdl": "dual"}[m.ablation]
-        sel[m.ablation] = tuple([d["demo_id"] for d in r["demos"] if d["library"] == k] for k in LIBS)
+        assert r["selection"] == {"bs": "random", "ddl": "dynamic", "cdl": "dual"}[m.predictor.ablation]
+        sel[m.predictor.ablation] = tuple(
+            [d["demo_id"] for d in r["demos"] if d["library"] == k] for k in LIBS
+        )
     assert len(sel["bs"][0]) == 20 and sel["bs"][1] == []
     assert len(sel["ddl"][0]) == 20 and sel["ddl"][1] == []
     assert len(sel["cdl"][0]) == 17
@@ -115,17 +122,18 @@ def test_recomposer_component_switches_change_the_demo_selection(shipped_copy):
 
 
 def test_unknown_predictor_kind():
-    with pytest.raises(MethodError, match="valid: icl, recompose"):
-        Method(name="x", predictor="vla")
+    with pytest.raises(RunConfigError, match="valid: icl, recompose"):
+        RunConfig(name="x", predictor={"kind": "vla"})
 
 
 def test_an_evaluation_seed_redraws_the_baseline_and_reseeds_the_llm_sampler(shipped_copy, hashed_llm):
-    from dr_core.workspace import BackendConfig, Workspace
+    from dr_core.run_config import RunConfig
+    from dr_core.workspace import Workspace
 
     c = replace(cfg(), library=str(shipped_copy))
-    ws = Workspace(shipped_copy, c.dr_config, BackendConfig(encoder="none", planner="expert"))
+    ws = Workspace(shipped_copy, RunConfig(encoder="none", planner="expert").with_dr_config(c.dr_config))
     ws.use_llm(hashed_llm())
-    planner = build_planner(Method(planner="expert"), ws, task="close_drawer", seed=10_000)
+    planner = build_planner(RunConfig(planner="expert"), ws, task="close_drawer", seed=10_000)
     for m in make_grid(c):
         p = build_predictor(m, ws, planner, seed=2)
         assert (p.config.random_seed, p.config.sampling_seed) == (44, 2)
@@ -154,7 +162,7 @@ def test_a_tuned_embedded_model_adds_an_untuned_row_and_its_weights_to_the_run_h
     names = [m.name for m in grid]
     assert names == ["bs", "ddl", "cdl", "sa-icl", "sa-icl (oracle plan)", "sa-icl (untuned)"]
     untuned = grid[-1]
-    assert untuned.llm["model"] == "untuned" and untuned.ablation == "sa-icl"
+    assert untuned.llm["model"] == "untuned" and untuned.predictor.ablation == "sa-icl"
     assert c.llm_weights.endswith(")") and "lora-" in c.llm_weights
     u = EvalConfig(library="lib", tasks=("close_drawer",), llm={"backend": "embedded", "model": "untuned"})
     assert "sa-icl (untuned)" not in [m.name for m in make_grid(u)]

@@ -71,7 +71,7 @@ def test_connect_to_an_address_not_given_at_start_up_is_refused(open_dashboard):
 
 def test_backend_changes_to_unknown_endpoints_or_outside_files_are_refused(open_dashboard, tmp_path):
     c, ctx, _ = open_dashboard
-    before = ctx.ws.backends
+    before = ctx.ws.run
     with pytest.raises(Exception, match="LLM endpoint 'http://10.0.0.9:8000/v1' was not given"):
         c.predict(
             "openai", "m", "http://10.0.0.9:8000/v1", "none", "expert", "auto", api_name="/apply_backends"
@@ -80,7 +80,7 @@ def test_backend_changes_to_unknown_endpoints_or_outside_files_are_refused(open_
     model.write_bytes(b"GGUF")
     with pytest.raises(Exception, match="model file .* is outside the folders"):
         c.predict("llama-cpp", str(model), "", "none", "expert", "auto", api_name="/apply_backends")
-    assert ctx.ws.backends == before
+    assert ctx.ws.run == before
 
 
 def test_with_a_login_every_call_needs_it(open_dashboard):

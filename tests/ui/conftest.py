@@ -52,12 +52,13 @@ class ScriptedLLM:
 
 @pytest.fixture
 def ws(library_dir):
-    from dr_core.workspace import BackendConfig, Workspace
+    from dr_core.run_config import RunConfig
+    from dr_core.workspace import Workspace
 
     # The scripted client stands in for a served 7B model, which reads the paper's prompt (the
     # embedded model reads its compact profile: test_workbench_retrieval's relative test).
     served = {"backend": "openai", "model": "scripted", "base_url": "http://127.0.0.1:9/v1"}
-    w = Workspace(library_dir, backends=BackendConfig(planner="expert", encoder="none", llm=served))
+    w = Workspace(library_dir, RunConfig(planner="expert", encoder="none", llm=served))
     w.use_llm(ScriptedLLM(["[[60, 40, 30, 0, 36, 36, 1], [60, 40, 20, 0, 36, 36, 0]]"]))
     yield w
     w.close()

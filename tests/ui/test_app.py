@@ -105,10 +105,10 @@ def test_settings_validate_hyperparameters(client):
 
 def test_settings_report_a_missing_gguf_file_and_keep_the_backends(client):
     c, ctx = client
-    before = ctx.ws.backends
+    before = ctx.ws.run
     with pytest.raises(Exception, match="GGUF file not found: /nowhere/qwen.gguf"):
         c.predict("llama-cpp", "/nowhere/qwen.gguf", "", "none", "expert", api_name="/apply_backends")
-    assert ctx.ws.backends == before
+    assert ctx.ws.run == before
 
 
 def test_the_library_folder_may_be_served(ws):
@@ -161,7 +161,7 @@ def test_settings_refuse_a_model_the_backend_cannot_load(client):
     """transformers takes a model folder or hub id, llama-cpp a .gguf file: the other kind is
     refused with a message naming what is valid, and the backends stay as they were."""
     c, ctx = client
-    before = ctx.ws.backends
+    before = ctx.ws.run
     tmp_path = ctx.ws.root / "models"  # inside the data root: no login needed
     tmp_path.mkdir()
     gguf = tmp_path / "qwen.gguf"
@@ -175,7 +175,7 @@ def test_settings_refuse_a_model_the_backend_cannot_load(client):
         c.predict("llama-cpp", str(hf), "", "none", "expert", api_name="/apply_backends")
     with pytest.raises(Exception, match=r"that folder holds qwen.gguf: give one of them"):
         c.predict("llama-cpp", str(tmp_path), "", "none", "expert", api_name="/apply_backends")
-    assert ctx.ws.backends == before
+    assert ctx.ws.run == before
 
 
 def test_array_images_reach_the_cache_whole(ws, tmp_path):

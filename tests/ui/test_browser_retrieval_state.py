@@ -194,7 +194,8 @@ class ThinkingLLM:
 
 @pytest.fixture(scope="module")
 def thinking_app(tmp_path_factory):
-    from dr_core.workspace import BackendConfig, Workspace
+    from dr_core.run_config import RunConfig
+    from dr_core.workspace import Workspace
     from ui.app import build_app, launch_kwargs
     from ui.context import UIContext
 
@@ -206,7 +207,7 @@ def thinking_app(tmp_path_factory):
     src.backup(out)
     src.close()
     out.close()
-    ws = Workspace(lib, backends=BackendConfig(planner="expert", encoder="none"))
+    ws = Workspace(lib, RunConfig(planner="expert", encoder="none"))
     llm = ThinkingLLM()
     ws.use_llm(llm)
     ctx = UIContext(ws=ws)

@@ -77,8 +77,9 @@ class ThinkingLLM:
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
+    from dr_core.run_config import RunConfig
     from dr_core.workbench.rollout import RolloutRunner
-    from dr_core.workspace import BackendConfig, Workspace
+    from dr_core.workspace import Workspace
     from ui.app import build_app, launch_kwargs
     from ui.context import UIContext
 
@@ -90,7 +91,7 @@ def app(tmp_path_factory):
     src.backup(out)
     src.close()
     out.close()
-    ws = Workspace(lib, backends=BackendConfig(planner="expert", encoder="none"))
+    ws = Workspace(lib, RunConfig(planner="expert", encoder="none"))
     llm = ThinkingLLM()
     ws.use_llm(llm)
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)

@@ -165,11 +165,10 @@ def test_heat_strip_and_what_if(ws, session):
 def test_the_embedded_models_relative_reply_is_placed_in_the_scene(ws, session):
     """On the embedded model the tab shows the compact prompt, the reply's offsets, and the
     actions they make in this scene (what a rollout would execute)."""
-    from dataclasses import replace
 
     from tests.ui.conftest import ScriptedLLM
 
-    view = ws.derive(backends=replace(ws.backends, llm={"backend": "embedded"}))
+    view = ws.derive(ws.run.override(llm={"backend": "embedded"}))
     wb.run_planner(view, session)
     wb.retrieve(view, session)
     first = session.plan[0]

@@ -57,7 +57,7 @@ def start(
     new = ctx.runner.start(
         task,
         int(seed),
-        predictor,  # a registry name; the runner parses it into a Method
+        predictor,  # a registry name; the runner parses it into the run's predictor
         None,
         int(max_steps) or None,
         bool(demo_paths),

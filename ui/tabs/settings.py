@@ -5,9 +5,9 @@ import gradio as gr
 from dr_core.config import RetrievalConfig
 from dr_core.llm import embedded as embedded_llm
 from dr_core.llm import registry as llm_registry
-from dr_core.methods import PLANNERS, llm_settings
+from dr_core.methods import llm_settings
 from dr_core.perception import registry as encoder_registry
-from dr_core.workspace import BackendConfig
+from dr_core.run_config import PLANNERS
 from ui.access import policy_of
 from ui.context import UIContext
 from ui.errors import ui_handler
@@ -54,13 +54,13 @@ def apply_backends(
     check_model(llm, model)
     # Native runtimes (llama.cpp) answer from a worker process: a crash there ends one request.
     spec = llm_settings(llm, model=model, base_url=base_url, runtime=runtime, isolation="auto")
-    backends = BackendConfig(llm=spec, encoder=encoder, planner=planner)
+    run = ctx.ws.run.override(llm=spec, encoder=encoder, planner=planner)
     if llm != "embedded" or encoder not in ("efficientnet-lite0", "none"):
         # Build now so a bad path or endpoint is reported here, not in the middle of a rollout.
-        trial = ctx.ws.derive(backends=backends)
+        trial = ctx.ws.derive(run)
         trial.llm()
         trial.encoder()
-    ctx.ws = ctx.ws.derive(backends=backends)
+    ctx.ws = ctx.ws.derive(run)
     if ctx.runner is not None:
         ctx.runner.ws = ctx.ws
     shown = ", ".join(f"{k} {v}" for k, v in spec.items() if k != "isolation")
@@ -77,7 +77,7 @@ def apply_hyper(ctx: UIContext, alpha, lam, beta, gamma, k_sim, k_cov, gap_only)
         k_cov=int(k_cov),
         gap_only=bool(gap_only),
     )
-    ctx.ws = ctx.ws.derive(config=ctx.ws.config.replace(retrieval=r))
+    ctx.ws = ctx.ws.derive(ctx.ws.run.override(predictor={"retrieval": r}))
     if ctx.runner is not None:
         ctx.runner.ws = ctx.ws
     return f"retrieval: {r}"
@@ -87,7 +87,7 @@ def build(ctx: UIContext) -> None:
     from ui.tabs.rollout import iframe
 
     gr.Markdown("Settings apply to every session of this server.")
-    b = ctx.ws.backends
+    b = ctx.ws.run
     with gr.Group():
         gr.Markdown("### Backends")
         with gr.Row():
