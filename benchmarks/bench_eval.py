@@ -22,6 +22,7 @@ sys.path.insert(0, str(ROOT))
 def main() -> None:
     from dr_core.data.paths import SHIPPED_LIBRARY, copy_library
     from dr_core.evaluation import EvalConfig, RunStore, run_evaluation
+    from dr_core.run_config import RunConfig
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", default="unseen_l1")
@@ -32,13 +33,12 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench-eval-"))
     library = copy_library(SHIPPED_LIBRARY, tmp / "library")
     cfg = EvalConfig(
-        library=str(library),
+        run=RunConfig(
+            library=str(library), planner="expert", encoder="none", predictor={"kind": "recompose"}
+        ),
         tasks=args.tasks,
         seeds=args.seeds,
         episodes=args.episodes,
-        predictor="recompose",
-        planner="expert",
-        encoder="none",
     )
     tables = {}
     print(f"{'workers':>7}  {'episodes':>8}  {'wall s':>7}  {'ep/s':>6}  success")

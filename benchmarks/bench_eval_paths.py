@@ -56,8 +56,9 @@ def foreign_db(path: Path, wal: bool = False) -> Path:
 
 def tiny_run(run_dir: Path) -> Path:
     from dr_core.evaluation import EvalConfig, RunStore
+    from dr_core.run_config import RunConfig
 
-    cfg = EvalConfig(library="lib", tasks=("close_drawer",), predictor="recompose")
+    cfg = EvalConfig(run=RunConfig(library="lib", predictor={"kind": "recompose"}), tasks=("close_drawer",))
     RunStore.create(run_dir, cfg, []).close()
     return run_dir
 

@@ -148,15 +148,12 @@ def _evaluation(library: Path, name: str, tmp_path: Path, monkeypatch) -> Any:
 
     m = parse_method(name)
     config = EvalConfig(
-        library=str(library),
+        run=RunConfig(library=str(library), planner="expert", encoder="none", predictor={"kind": m.kind}),
         tasks=(TASK,),
         seeds=1,
         episodes=1,
-        predictor=m.kind,
-        planner="expert",
         grid="components",
         grid_values=(m.ablation,),
-        encoder="none",
         oracle_row=False,
     )
     # (With the tuned embedded model the sa-icl grid also holds its untuned row.)

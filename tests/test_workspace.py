@@ -66,7 +66,9 @@ def test_a_parallel_evaluation_encodes_the_library_before_its_workers_start(smal
     from dr_core.evaluation.grids import make_grid
     from dr_core.evaluation.runner import encode_library_once
 
-    cfg = EvalConfig(library=str(small_library), tasks=("close_drawer",), predictor="recompose")
+    cfg = EvalConfig(
+        run=RunConfig(library=str(small_library), predictor={"kind": "recompose"}), tasks=("close_drawer",)
+    )
     encode_library_once(cfg, make_grid(cfg))
     ws = Workspace(small_library, RunConfig(planner="expert"))  # as a worker opens it
 

@@ -120,25 +120,19 @@ def _config(args: argparse.Namespace):
         raise EvalError(
             "dr eval records LLM replies into RUN_DIR/llm itself; drop --record (keep --record-mode)"
         )
-    run = run_from_args(args)
+    run = run_from_args(args).override(
+        library=str((args.library or default_library_path()).resolve()), env=args.env
+    )
     return EvalConfig(
-        library=str((args.library or default_library_path()).resolve()),
+        run=run,
         tasks=args.tasks,
         seeds=args.seeds,
         episodes=args.episodes,
         max_steps=args.max_steps,
         requery_every=args.requery_every,
-        predictor=run.predictor.kind,
-        planner=run.planner,
         grid=args.grid,
         grid_values=tuple(v.strip() for v in args.values.split(",") if v.strip()) if args.values else (),
-        ablation=run.predictor.ablation,
-        encoder=run.encoder,
-        llm=dict(run.llm),
-        dr=run.dr_config.to_dict(),
-        env=args.env,
         test_set=str(args.test_set.resolve()) if args.test_set else "",
-        prompt_style=run.predictor.prompt_style,
         pose_jitter_mm=args.pose_jitter_mm,
         oracle_row=not args.no_oracle_row,
     )

@@ -72,7 +72,7 @@ def _serves_tuned(llm: dict[str, Any]) -> bool:
 def make_grid(config: Any) -> list[RunConfig]:
     """The runs of ``config.grid`` (an :class:`EvalConfig`), in the paper's order: each grid
     value is an override of ``config.run``."""
-    grid, kind = config.grid, config.predictor
+    grid, kind = config.grid, config.run.predictor.kind
     if grid not in GRIDS:
         raise EvalError(f"unknown grid {grid!r}; valid: {', '.join(GRIDS)}")
     values = config.grid_values or DEFAULT_VALUES[grid]

@@ -22,13 +22,9 @@ import numpy as np
 from dr_core.config import DRConfig
 from dr_core.evaluation.exceptions import EvalError
 from dr_core.methods import RANDOM_SEED_BASE
-from dr_core.retrieve.selection import ABLATIONS
-from dr_core.run_config import PLANNERS, PREDICTORS, PredictorConfig, RunConfig
+from dr_core.run_config import PredictorConfig, RunConfig
 
 EPISODE_SEED_BASE = 10_000  # far from the library builder's demo seeds, so no test scene is a demo's
-
-
-ENVS = ("mujoco", "rlbench")
 
 
 def _rlbench_tasks(items: list[str]) -> tuple[str, ...]:
@@ -90,34 +86,55 @@ def _positive(name: str, value: Any) -> None:
         raise EvalError(f"{name} must be an integer >= 1, got {value!r}")
 
 
+# The run settings a run directory's config held flat before they were one tree.
+_FLAT_RUN_KEYS = frozenset(
+    {"library", "predictor", "planner", "ablation", "encoder", "llm", "dr", "env", "prompt_style"}
+)
+
+
+def _nest_flat_run(d: dict[str, Any]) -> dict[str, Any]:
+    """A flat stored config with its run settings gathered into ``run``."""
+    flat = {k: d.pop(k) for k in list(d) if k in _FLAT_RUN_KEYS}
+    dr = DRConfig.from_dict(flat.get("dr") or {})
+    run = RunConfig(
+        env=flat.get("env", "mujoco"),
+        library=flat.get("library", ""),
+        planner=flat.get("planner", "llm"),
+        predictor=PredictorConfig(
+            kind=flat.get("predictor", "icl"),
+            ablation=flat.get("ablation", "sa-icl"),
+            prompt_style=flat.get("prompt_style"),
+            retrieval=dr.retrieval,
+        ),
+        llm=flat.get("llm", {"backend": "embedded"}),
+        encoder=flat.get("encoder", "efficientnet-lite0"),
+        codec=dr.codec,
+    )
+    return {**d, "run": run}
+
+
 @dataclass(frozen=True, kw_only=True)
 class EvalConfig:
-    """Everything that defines a run's numbers (its hash names the run's results).
+    """Everything that defines a run's numbers (its hash names the run's results): the base
+    ``run`` that every method of the grid overrides (its library, env, planner, predictor, LLM,
+    encoder and codec) and the protocol around it.
 
-    ``llm`` holds :class:`dr_core.llm.LLMSpec` fields except recording, which the run directory
-    owns. ``dr`` is a :meth:`DRConfig.to_dict`. ``grid_values`` overrides a grid's values.
+    ``run.llm`` holds :class:`dr_core.llm.LLMSpec` fields except recording, which the run
+    directory owns. ``grid_values`` overrides a grid's values.
     """
 
-    library: str
+    run: RunConfig
     tasks: tuple[str, ...]
     seeds: int = 3
     episodes: int = 25
     max_steps: int | None = None  # None: each task's own limit (25, as AGNOSTOS)
     requery_every: int | None = None
-    predictor: str = "icl"
-    planner: str = "llm"
     grid: str = "components"
     grid_values: tuple[str, ...] = ()
-    ablation: str = "sa-icl"  # the ICL ablation of grids that do not vary it
-    encoder: str = "efficientnet-lite0"
-    llm: Mapping[str, Any] = field(default_factory=lambda: {"backend": "embedded"})
-    dr: Mapping[str, Any] = field(default_factory=lambda: DRConfig().to_dict())
     episode_seed_base: int = EPISODE_SEED_BASE
-    env: str = "mujoco"  # or "rlbench": the AGNOSTOS tasks through the RLBench adapter
     # RLBench: a folder of stored test episodes (<task>/all_variations/episodes/episode<i>, the
     # AGNOSTOS protocol), replayed with reset_to_demo; empty: scenes drawn from seeds.
     test_set: str = ""
-    prompt_style: str | None = None  # ICL prompt; None: by ablation
     # What a seed varies physically: every object's x and y moved by up to this many mm
     # (uniform, drawn per (episode, seed)) from the stored scene. 0: seeds replay one scene.
     pose_jitter_mm: float = 3.0
@@ -126,83 +143,65 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         from dr_core.evaluation.grids import GRIDS
-        from dr_core.recompose.prompting.icl import check_prompt_style
 
-        if self.env not in ENVS:
-            raise EvalError(f"unknown env {self.env!r}; valid: {', '.join(ENVS)}")
-        if self.prompt_style is not None:
-            check_prompt_style(self.prompt_style, EvalError)
+        run = self.run
+        if isinstance(run, Mapping):
+            run = RunConfig.from_dict(run)
+        if not isinstance(run, RunConfig):
+            raise EvalError(f"run must be a RunConfig or a mapping of its settings, got {type(run).__name__}")
+        if not run.library:
+            raise EvalError("an evaluation needs its library: run.library is empty")
         if not (isinstance(self.pose_jitter_mm, int | float) and 0 <= self.pose_jitter_mm <= 20):
             raise EvalError(f"pose_jitter_mm must be a number in 0..20 (mm), got {self.pose_jitter_mm!r}")
-        object.__setattr__(self, "tasks", resolve_tasks(self.tasks, self.env))
+        object.__setattr__(self, "tasks", resolve_tasks(self.tasks, run.env))
         object.__setattr__(self, "grid_values", tuple(str(v) for v in self.grid_values))
-        object.__setattr__(self, "llm", dict(self.llm))
-        object.__setattr__(self, "dr", DRConfig.from_dict(self.dr).to_dict())  # validates
         _positive("seeds", self.seeds)
         _positive("episodes", self.episodes)
         if self.max_steps is not None:
             _positive("max_steps", self.max_steps)
         if self.requery_every is not None:
             _positive("requery_every", self.requery_every)
-        if self.predictor not in PREDICTORS:
-            raise EvalError(f"unknown predictor {self.predictor!r}; valid: {', '.join(PREDICTORS)}")
-        if self.planner not in PLANNERS:
-            raise EvalError(f"unknown planner {self.planner!r}; valid: {', '.join(PLANNERS)}")
         if self.grid not in GRIDS:
             raise EvalError(f"unknown grid {self.grid!r}; valid: {', '.join(GRIDS)}")
-        if self.ablation not in ABLATIONS:
-            raise EvalError(f"unknown ablation {self.ablation!r}; valid: {', '.join(ABLATIONS)}")
-        if {"record_path", "record_mode"} & set(self.llm):
+        if {"record_path", "record_mode"} & set(run.llm):
             raise EvalError("llm settings must not name record_path/record_mode: the run directory records")
         from dr_core.llm import LLMSpec
 
-        spec = LLMSpec.from_dict(self.llm)  # validates the backend name and fields
+        spec = LLMSpec.from_dict(run.llm)
         if spec.backend == "embedded":
             from dr_core.llm.embedded import resolve_runtime
 
             # The two runtimes give different replies: the run's hash must say which one ran.
-            object.__setattr__(self, "llm", {**self.llm, "runtime": resolve_runtime(spec.runtime)})
+            run = run.override(llm={**run.llm, "runtime": resolve_runtime(spec.runtime)})
             if not self.llm_weights:
                 from dr_core.llm.embedded import resolve_model
 
                 # So do tuned and untuned weights, and two trainings: the hash holds the adapter.
                 object.__setattr__(self, "llm_weights", resolve_model(spec.model)[1])
+        object.__setattr__(self, "run", run)
 
     @property
     def dr_config(self) -> DRConfig:
-        return DRConfig.from_dict(self.dr)
-
-    @property
-    def run(self) -> RunConfig:
-        """The run that every method of the grid overrides (:func:`dr_core.evaluation.grids.make_grid`)."""
-        dr = self.dr_config
-        return RunConfig(
-            env=self.env,
-            library=self.library,
-            planner=self.planner,
-            predictor=PredictorConfig(
-                kind=self.predictor,
-                ablation=self.ablation,
-                prompt_style=self.prompt_style,
-                retrieval=dr.retrieval,
-            ),
-            llm=self.llm,
-            encoder=self.encoder,
-            codec=dr.codec,
-        )
+        return self.run.dr_config
 
     def to_dict(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in fields(self)}
-        d["tasks"], d["grid_values"] = list(self.tasks), list(self.grid_values)
+        d["run"], d["tasks"], d["grid_values"] = self.run.to_dict(), list(self.tasks), list(self.grid_values)
         return d
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> EvalConfig:
+        """The config of :meth:`to_dict`, or of a run directory written before the run settings
+        were one tree (their flat keys are read into ``run``)."""
+        if not isinstance(d, Mapping):
+            raise EvalError(f"eval settings are a mapping, got {type(d).__name__}")
+        kw = dict(d)
+        if "run" not in kw and _FLAT_RUN_KEYS & set(kw):
+            kw = _nest_flat_run(kw)
         known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
+        unknown = set(kw) - known
         if unknown:
             raise EvalError(f"unknown eval settings {sorted(unknown)}; valid: {', '.join(sorted(known))}")
-        kw = dict(d)
         for k in ("tasks", "grid_values"):
             if k in kw:
                 kw[k] = tuple(kw[k])
@@ -217,7 +216,7 @@ class EvalConfig:
     def seed_variation(self) -> str:
         """What differs between this run's evaluation seeds, in words (for the report)."""
         parts = []
-        if self.pose_jitter_mm > 0 and self.env == "mujoco":
+        if self.pose_jitter_mm > 0 and self.run.env == "mujoco":
             parts.append(
                 f"object poses jittered by up to ±{self.pose_jitter_mm:g} mm in x and y per seed "
                 "(uniform, drawn per episode and seed)"
@@ -363,10 +362,10 @@ def load_or_draw_test_episodes(run_dir: str | Path, config: EvalConfig) -> dict[
                 )
             out[task] = eps[: config.episodes]
             continue
-        if config.env == "rlbench" and config.test_set:
+        if config.run.env == "rlbench" and config.test_set:
             eps = stored_rlbench_episodes(config.test_set, task, config.episodes)
         else:
-            eps = draw_test_episodes(task, config.episodes, config.episode_seed_base, config.env)
+            eps = draw_test_episodes(task, config.episodes, config.episode_seed_base, config.run.env)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".partial")
         payload = {

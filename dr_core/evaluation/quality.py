@@ -114,7 +114,7 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
     """Recall and plan match per task, level and overall, for each retrieval configuration."""
     from dr_core.workspace import Workspace
 
-    ws = workspace or Workspace(config.library, config.run)
+    ws = workspace or Workspace(config.run.library, config.run)
     demos = ws.demos()
     library = ws.skill_library()
     configs = _configurations(config)
@@ -130,7 +130,7 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
     skipped: dict[str, str] = {}  # task -> why it could not be measured (the others still are)
     for task in config.tasks:
         try:
-            env = ws.make_env(task, render=config.encoder != "none")
+            env = ws.make_env(task, render=config.run.encoder != "none")
         except Exception as e:  # noqa: BLE001 - one broken task must not lose the others
             skipped[task] = f"{type(e).__name__}: {e}"
             continue
@@ -222,8 +222,8 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
         "skipped": skipped,
         "summary": summary,
         "plan_match": plan,
-        "planner": config.planner,
-        "llm": dict(config.llm),
+        "planner": config.run.planner,
+        "llm": dict(config.run.llm),
     }
 
 

@@ -161,12 +161,12 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
     methods = [m["name"] for m in info["methods"]]
     summary = summarize(rows, cfg.tasks, methods, cfg.seeds)
     extras = method_extras(metrics, cfg.tasks, methods, cfg.seeds)
-    planners = {m["name"]: _plan_column(m, extras[m["name"]], cfg.planner) for m in info["methods"]}
+    planners = {m["name"]: _plan_column(m, extras[m["name"]], cfg.run.planner) for m in info["methods"]}
     expected = cfg.episodes * cfg.seeds * len(cfg.tasks)
     agnostos = is_agnostos_run(cfg.tasks)
     return {
         "run_dir": str(run_dir),
-        "config": info["config"],
+        "config": cfg.to_dict(),  # as this code reads it (a run stored flat reads into run)
         "config_hash": info["config_hash"],
         "code_version": info["code_version"],
         "methods": info["methods"],
@@ -214,7 +214,7 @@ def to_markdown(report: dict[str, Any]) -> str:
                 cells.append(_fmt(res["overall"], not copies) + (" (seeds are copies)" if copies else ""))
             else:
                 cells.append(_fmt(res["tasks"][c], with_std=False))
-        default = "oracle plan" if report["config"].get("planner") == "expert" else "LLM planner"
+        default = "oracle plan" if report["config"]["run"]["planner"] == "expert" else "LLM planner"
         plan = planners.get(m["name"]) or default
         lines.append(
             "| " + " | ".join([m["name"], f"**{plan}**" if plan == "oracle plan" else plan, *cells]) + " |"
@@ -230,15 +230,16 @@ def to_markdown(report: dict[str, Any]) -> str:
                 cells.append("-" if v is None else f"{v:.1f}")
         lines.append("| " + " | ".join([f"{ref['method']} (published)", "LLM planner", *cells]) + " |")
     cfg = report["config"]
+    run = cfg["run"]
     n = report["episodes_expected_per_method"]
     out = [
-        f"# Evaluation: grid `{cfg['grid']}`, predictor `{cfg['predictor']}`, planner "
+        f"# Evaluation: grid `{cfg['grid']}`, predictor `{run['predictor']['kind']}`, planner "
         + (
             "`expert` (oracle plan: the expert's own labels)"
-            if cfg["planner"] == "expert"
-            else f"`{cfg['planner']}`"
+            if run["planner"] == "expert"
+            else f"`{run['planner']}`"
         )
-        + (f", env `{cfg['env']}`" if cfg.get("env", "mujoco") != "mujoco" else ""),
+        + (f", env `{run['env']}`" if run["env"] != "mujoco" else ""),
         "",
         f"Success rate (%) per task (mean over {cfg['seeds']} seed(s)); level and overall columns: "
         f"mean ± std over seeds. {cfg['episodes']} test episode(s) per task and seed, step limit "

@@ -97,7 +97,7 @@ class EpisodeWorker:
         self.record_mode = record_mode
         self.methods = {m.name: m for m in make_grid(config)}
         self.episodes: dict[str, list[TestEpisode]] = load_or_draw_test_episodes(run_dir, config)
-        self.workspace = Workspace(config.library, config.run)
+        self.workspace = Workspace(config.run.library, config.run)
         self._llm = llm  # an injected client (tests, custom backends): in-process runs only
         self._memos: dict[str, Any] = {}  # one greedy-reply memo per LLM of the grid
         self._envs: dict[tuple[str, bool], Any] = {}
@@ -108,11 +108,11 @@ class EpisodeWorker:
         self.workspace.close()
 
     def _env(self, task: str, render: bool) -> Any:
-        if self.config.env == "rlbench":
+        if self.config.run.env == "rlbench":
             render = True  # RLBench renders its cameras always: one env per task
         key = (task, render)
         if key not in self._envs:
-            if self.config.env == "rlbench":
+            if self.config.run.env == "rlbench":
                 self._envs[key] = self.workspace.make_env(task, "rlbench")
             else:
                 from dr_core.recompose.predictors.base import QUERY_CAMERA
@@ -218,7 +218,7 @@ class EpisodeWorker:
     def _scene(self, env: Any, ep: TestEpisode, seed: int) -> dict[str, Any] | None:
         """The stored scene, jittered by a few mm for this seed (MuJoCo); on RLBench a stored
         test episode folder, or None to reset from the episode's seed and variation."""
-        if self.config.env == "rlbench":
+        if self.config.run.env == "rlbench":
             return dict(ep.state) if ep.state else None
         if self.config.pose_jitter_mm <= 0:
             return dict(ep.state)
@@ -249,7 +249,7 @@ class EpisodeWorker:
                 json.dumps([d.get("actions", []) for d in decisions]).encode()
             ).hexdigest()[:16],
         }
-        if self.config.env == "mujoco":
+        if self.config.run.env == "mujoco":
             try:
                 expert = [str(x) for x in view.expert_plan(ep.task, ep.env_seed, ep.variation)]
             except Exception:  # noqa: BLE001 - no expert plan: no plan quality for this row
@@ -430,7 +430,7 @@ def run_evaluation(
     methods = make_grid(config)
     from dr_core.data.store import LibraryStore
 
-    LibraryStore.open(config.library).close()  # a missing library fails before the run dir exists
+    LibraryStore.open(config.run.library).close()  # a missing library fails before the run dir exists
     store = RunStore.create(run_dir, config, [m.to_dict() for m in methods], resume=resume)
     try:
         load_or_draw_test_episodes(run_dir, config)  # drawn once, here, before any worker starts
@@ -489,7 +489,7 @@ def encode_library_once(config: EvalConfig, methods: list[RunConfig]) -> None:
     from dr_core.workspace import Workspace
 
     for encoder in sorted({m.encoder for m in methods} - {"none"}):
-        ws = Workspace(config.library, config.run.override(encoder=encoder, planner="expert"))
+        ws = Workspace(config.run.library, config.run.override(encoder=encoder, planner="expert"))
         try:
             ws.features()
         finally:

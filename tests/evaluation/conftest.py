@@ -12,6 +12,7 @@ pytest.importorskip("mujoco")
 from dr_core.envs import task_names  # noqa: E402
 from dr_core.evaluation import EvalConfig  # noqa: E402
 from dr_core.llm import BaseClient, Completion  # noqa: E402
+from dr_core.run_config import RunConfig
 
 L2_TASK = task_names("unseen_l2")[0]  # a Level-2 task of the registry
 
@@ -60,14 +61,13 @@ def shipped_copy(tmp_path_factory):
 def recompose_config(shipped_copy):
     """Two tasks (one per level), the recomposer on the expert plan: no model at all."""
     return EvalConfig(
-        library=str(shipped_copy),
+        run=RunConfig(
+            library=str(shipped_copy), planner="expert", encoder="none", predictor={"kind": "recompose"}
+        ),
         tasks=("close_drawer", L2_TASK),
         seeds=2,
         episodes=1,
         max_steps=6,
-        predictor="recompose",
-        planner="expert",
-        encoder="none",
     )
 
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import pytest
 
 from dr_core.evaluation import EvalConfig, make_grid
@@ -12,7 +10,8 @@ from dr_core.run_config import RunConfig, RunConfigError
 
 
 def cfg(**kw):
-    return EvalConfig(library="lib", tasks=("close_drawer",), **kw)
+    """An eval config of flat settings (the run's and the protocol's, as ``dr eval``'s flags)."""
+    return EvalConfig.from_dict({"library": "lib", "tasks": ("close_drawer",), **kw})
 
 
 def test_component_grid_follows_the_paper():
@@ -87,7 +86,7 @@ def test_zero_demos_is_a_zero_shot_prompt(shipped_copy, hashed_llm):
     from dr_core.run_config import RunConfig
     from dr_core.workspace import Workspace
 
-    c = replace(cfg(grid="demos"), library=str(shipped_copy))
+    c = cfg(grid="demos", library=str(shipped_copy))
     zero = make_grid(c)[0]
     ws = Workspace(shipped_copy, zero.override(encoder="none", planner="expert"))
     llm = hashed_llm()
@@ -102,7 +101,7 @@ def test_recomposer_component_switches_change_the_demo_selection(shipped_copy):
     from dr_core.run_config import RunConfig
     from dr_core.workspace import Workspace
 
-    c = replace(cfg(predictor="recompose"), library=str(shipped_copy))
+    c = cfg(predictor="recompose", library=str(shipped_copy))
     ws = Workspace(shipped_copy, RunConfig(encoder="none", planner="expert").with_dr_config(c.dr_config))
     planner = build_planner(RunConfig(planner="expert"), ws, task="close_drawer", seed=10_000)
     q = _query(ws)
@@ -130,7 +129,7 @@ def test_an_evaluation_seed_redraws_the_baseline_and_reseeds_the_llm_sampler(shi
     from dr_core.run_config import RunConfig
     from dr_core.workspace import Workspace
 
-    c = replace(cfg(), library=str(shipped_copy))
+    c = cfg(library=str(shipped_copy))
     ws = Workspace(shipped_copy, RunConfig(encoder="none", planner="expert").with_dr_config(c.dr_config))
     ws.use_llm(hashed_llm())
     planner = build_planner(RunConfig(planner="expert"), ws, task="close_drawer", seed=10_000)
@@ -157,13 +156,17 @@ def _adapter(folder):
 
 def test_a_tuned_embedded_model_adds_an_untuned_row_and_its_weights_to_the_run_hash(tmp_path):
     tuned = str(_adapter(tmp_path / "run"))
-    c = EvalConfig(library="lib", tasks=("close_drawer",), llm={"backend": "embedded", "model": tuned})
+    c = EvalConfig(
+        run=RunConfig(library="lib", llm={"backend": "embedded", "model": tuned}), tasks=("close_drawer",)
+    )
     grid = make_grid(c)
     names = [m.name for m in grid]
     assert names == ["bs", "ddl", "cdl", "sa-icl", "sa-icl (oracle plan)", "sa-icl (untuned)"]
     untuned = grid[-1]
     assert untuned.llm["model"] == "untuned" and untuned.predictor.ablation == "sa-icl"
     assert c.llm_weights.endswith(")") and "lora-" in c.llm_weights
-    u = EvalConfig(library="lib", tasks=("close_drawer",), llm={"backend": "embedded", "model": "untuned"})
+    u = EvalConfig(
+        run=RunConfig(library="lib", llm={"backend": "embedded", "model": "untuned"}), tasks=("close_drawer",)
+    )
     assert "sa-icl (untuned)" not in [m.name for m in make_grid(u)]
     assert u.llm_weights == "untuned" and u.config_hash() != c.config_hash()

@@ -16,6 +16,7 @@ from dr_core.evaluation.quality import plan_metrics, skill_token_f1, verb_edit_d
 from dr_core.evaluation.report import to_markdown, write_report
 from dr_core.llm import BaseClient, Completion
 from dr_core.llm.constraints import SkillPlanConstraint
+from dr_core.run_config import RunConfig, RunConfigError
 
 
 class PlanningLLM(BaseClient):
@@ -44,7 +45,7 @@ def test_plan_metrics():
 
 
 def test_the_llm_planner_grid_has_a_separate_oracle_plan_row(recompose_config):
-    llm_cfg = replace(recompose_config, planner="llm")
+    llm_cfg = replace(recompose_config, run=recompose_config.run.override(planner="llm"))
     methods = make_grid(llm_cfg)
     assert [m.name for m in methods][-1] == "recompose/cdl (oracle plan)" and methods[-1].oracle
     assert not any(m.oracle for m in methods[:-1])
@@ -71,7 +72,13 @@ def test_jitter_moves_every_object_by_a_few_mm_and_replays_exactly():
 
 
 def test_report_shows_oracle_row_plan_quality_demos_and_seed_variation(recompose_config, tmp_path):
-    cfg = replace(recompose_config, planner="llm", tasks=("close_drawer",), seeds=2, max_steps=3)
+    cfg = replace(
+        recompose_config,
+        run=recompose_config.run.override(planner="llm"),
+        tasks=("close_drawer",),
+        seeds=2,
+        max_steps=3,
+    )
     out = run_evaluation(cfg, tmp_path / "run", llm=PlanningLLM(), progress=False)
     assert out.harness_errors == 0
     report = write_report(tmp_path / "run", figures=False)
@@ -104,20 +111,26 @@ def test_seeds_that_are_copies_are_flagged(recompose_config, tmp_path):
 def test_eval_config_validates_the_new_settings(shipped_copy):
     from dr_core.evaluation.exceptions import EvalError
 
-    with pytest.raises(EvalError, match="mujoco, rlbench"):
-        EvalConfig(library=str(shipped_copy), tasks=("close_drawer",), env="isaac")
-    with pytest.raises(EvalError, match="skill_augmented, xicm"):
-        EvalConfig(library=str(shipped_copy), tasks=("close_drawer",), prompt_style="json")
+    with pytest.raises(RunConfigError, match="mujoco, rlbench"):
+        EvalConfig(run=RunConfig(library=str(shipped_copy), env="isaac"), tasks=("close_drawer",))
+    with pytest.raises(RunConfigError, match="skill_augmented, xicm"):
+        EvalConfig(
+            run=RunConfig(library=str(shipped_copy), predictor={"prompt_style": "json"}),
+            tasks=("close_drawer",),
+        )
     with pytest.raises(EvalError, match="0..20"):
-        EvalConfig(library=str(shipped_copy), tasks=("close_drawer",), pose_jitter_mm=-1)
+        EvalConfig(run=RunConfig(library=str(shipped_copy)), tasks=("close_drawer",), pose_jitter_mm=-1)
 
 
 def test_bs_makes_no_plan_and_gets_no_plan_quality_row(recompose_config, hashed_llm, tmp_path):
     """bs draws its demos at random and never asks the planner: its plan column says "no plan"
     and it has no plan-quality row (an F1 of 0 there would read as a planner failure)."""
     cfg = replace(
-        recompose_config, planner="llm", predictor="icl", grid_values=("bs",), tasks=("close_drawer",),
-        seeds=1, max_steps=2, oracle_row=False, llm={"backend": "embedded", "model": "untuned"},
+        recompose_config,
+        run=recompose_config.run.override(
+            planner="llm", predictor={"kind": "icl"}, llm={"backend": "embedded", "model": "untuned"}
+        ),
+        grid_values=("bs",), tasks=("close_drawer",), seeds=1, max_steps=2, oracle_row=False,
     )  # fmt: skip
     run_evaluation(cfg, tmp_path / "run", llm=hashed_llm(), progress=False)
     report = write_report(tmp_path / "run", figures=False)

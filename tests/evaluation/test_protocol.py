@@ -10,6 +10,8 @@ import pytest
 
 from dr_core.evaluation import EvalConfig, EvalError, load_or_draw_test_episodes, resolve_tasks
 from dr_core.evaluation.protocol import episodes_path
+from dr_core.exceptions import DRError
+from dr_core.run_config import RunConfig
 
 
 def test_resolve_tasks_takes_splits_and_names():
@@ -41,16 +43,16 @@ def test_resolve_tasks_takes_splits_and_names():
 )
 def test_bad_settings_name_what_is_valid(change, message):
     base = {"library": "lib", "tasks": ("close_drawer",)}
-    with pytest.raises(Exception, match=message.replace("(", r"\(").replace(")", r"\)")):
-        EvalConfig(**{**base, **change})
+    with pytest.raises(DRError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        EvalConfig.from_dict({**base, **change})
 
 
 def test_config_round_trips_and_hash_tracks_settings():
-    a = EvalConfig(library="lib", tasks=("unseen_l1",), predictor="recompose")
+    a = EvalConfig(run=RunConfig(library="lib", predictor={"kind": "recompose"}), tasks=("unseen_l1",))
     b = EvalConfig.from_dict(json.loads(json.dumps(a.to_dict())))
     assert a == b and a.config_hash() == b.config_hash()
     assert replace(a, seeds=2).config_hash() != a.config_hash()
-    with pytest.raises(EvalError, match="unknown eval settings \\['colour'\\]; valid: ablation"):
+    with pytest.raises(EvalError, match="unknown eval settings \\['colour'\\]; valid: episode_seed_base"):
         EvalConfig.from_dict({**a.to_dict(), "colour": 1})
 
 
@@ -83,10 +85,25 @@ def test_the_embedded_runtime_is_resolved_into_the_config_hash():
 
     from dr_core.evaluation.protocol import EvalConfig
 
-    c = EvalConfig(library="lib", tasks=("close_drawer",))
+    c = EvalConfig(run=RunConfig(library="lib"), tasks=("close_drawer",))
     expected = "llama-cpp" if importlib.util.find_spec("llama_cpp") else "transformers"
-    assert c.llm == {"backend": "embedded", "runtime": expected}
+    assert c.run.llm == {"backend": "embedded", "runtime": expected}
     t = EvalConfig(
-        library="lib", tasks=("close_drawer",), llm={"backend": "embedded", "runtime": "transformers"}
+        run=RunConfig(library="lib", llm={"backend": "embedded", "runtime": "transformers"}),
+        tasks=("close_drawer",),
     )
     assert t.config_hash() != c.config_hash() or expected == "transformers"
+
+
+def test_a_run_directory_stored_flat_reads_into_the_run_tree():
+    """A config stored before the run settings were one tree still reads (resume, report)."""
+    flat = {
+        "library": "lib", "tasks": ["close_drawer"], "predictor": "recompose", "planner": "expert",
+        "ablation": "ddl", "encoder": "none", "llm": {"backend": "embedded", "model": "untuned"},
+        "dr": {"retrieval": {"k_sim": 5}, "codec": {"rotation_rounding": "round"}}, "env": "mujoco",
+        "prompt_style": None, "seeds": 2,
+    }  # fmt: skip
+    c = EvalConfig.from_dict(flat)
+    assert (c.run.predictor.kind, c.run.predictor.ablation, c.run.planner) == ("recompose", "ddl", "expert")
+    assert (c.run.predictor.retrieval.k_sim, c.run.codec.rotation_rounding, c.seeds) == (5, "round", 2)
+    assert EvalConfig.from_dict(c.to_dict()) == c

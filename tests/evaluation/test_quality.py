@@ -37,13 +37,12 @@ def test_recall_grows_from_zero_demos_and_beats_random_at_few(recompose_config):
 
 
 def test_a_task_that_fails_is_reported_and_the_others_still_measured(recompose_config):
-    from dr_core.run_config import RunConfig
     from dr_core.workspace import Workspace
 
     cfg = replace(
         recompose_config, tasks=("close_drawer", L2_TASK), grid="demos", grid_values=("5",), seeds=1
     )
-    ws = Workspace(cfg.library, RunConfig(encoder="none", planner="expert").with_dr_config(cfg.dr_config))
+    ws = Workspace(cfg.run.library, cfg.run.override(encoder="none", planner="expert"))
     real = ws.expert_plan
 
     def broken(task, *a, **kw):

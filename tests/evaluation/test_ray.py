@@ -100,9 +100,10 @@ def test_a_two_node_cluster_records_replies_that_give_its_table_locally(tmp_path
         seeds=1,
         episodes=1,
         max_steps=2,
-        predictor="icl",
         grid_values=("sa-icl",),  # the skill-augmented prompt: the short one on 2 cores
-        llm={"backend": "embedded", "model": "untuned"},
+        run=recompose_config.run.override(
+            predictor={"kind": "icl"}, llm={"backend": "embedded", "model": "untuned"}
+        ),
     )
     try:
         out = run_evaluation(cfg, tmp_path / "cluster", ray_address=cluster, progress=False)

@@ -15,6 +15,7 @@ from dr_core.evaluation.exceptions import EvalError
 from dr_core.evaluation.protocol import resolve_tasks
 from dr_core.evaluation.report import to_markdown, write_report
 from dr_core.llm import BaseClient, Completion
+from dr_core.run_config import RunConfig
 
 _spec = importlib.util.spec_from_file_location(
     "_rlbench_standin", Path(__file__).resolve().parents[1] / "envs" / "test_rlbench_adapter.py"
@@ -57,16 +58,15 @@ def test_dr_eval_runs_the_agnostos_protocol_on_the_rlbench_adapter(
     names = {_standin.CUP_ID: "cup", _standin.ROBOT_ID: "Panda_link7"}
     monkeypatch.setattr(rlbench_adapter.HandleNames, "_pyrep_name", lambda self, h: names.get(int(h)))
     cfg = EvalConfig(
-        library=str(shipped_copy),
+        run=RunConfig(
+            library=str(shipped_copy), env="rlbench", encoder="none", predictor={"kind": "recompose"}
+        ),
         tasks="lamp_on",
-        env="rlbench",
         seeds=2,
         episodes=2,
         max_steps=3,
-        predictor="recompose",
         grid="components",
         grid_values=("cdl",),
-        encoder="none",
     )
     llm = CupPlanner()
     out = run_evaluation(cfg, tmp_path / "run", llm=llm, progress=False)

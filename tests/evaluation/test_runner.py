@@ -56,9 +56,11 @@ def test_recorded_replies_reproduce_the_table(tmp_path, shipped_copy, hashed_llm
         seeds=1,
         episodes=1,
         max_steps=3,
-        predictor="icl",
         grid_values=("bs", "sa-icl"),
-        llm={"backend": "embedded", "model": "untuned"},  # no extra row for the untuned model
+        # The untuned model: no extra row for it.
+        run=recompose_config.run.override(
+            predictor={"kind": "icl"}, llm={"backend": "embedded", "model": "untuned"}
+        ),
     )
     llm = hashed_llm()
     run_evaluation(cfg, tmp_path / "a", llm=llm, progress=False)
@@ -85,8 +87,12 @@ def test_a_crash_inside_an_episode_is_kept_and_retried(tmp_path, hashed_llm, rec
         def _generate(self, messages, settings, constraint):
             raise RuntimeError("backend exploded")
 
-    cfg = replace(recompose_config, tasks=("close_drawer",), seeds=1, episodes=1, predictor="icl",
-                  grid_values=("sa-icl",), llm={"backend": "embedded", "model": "untuned"})  # fmt: skip
+    untuned = recompose_config.run.override(
+        predictor={"kind": "icl"}, llm={"backend": "embedded", "model": "untuned"}
+    )
+    cfg = replace(
+        recompose_config, run=untuned, tasks=("close_drawer",), seeds=1, episodes=1, grid_values=("sa-icl",)
+    )
     out = run_evaluation(cfg, tmp_path, llm=Broken(), progress=False)
     assert out.harness_errors == 1
     with RunStore.open(tmp_path) as store:
@@ -125,7 +131,10 @@ def test_an_interrupted_run_keeps_every_finished_episode(tmp_path, recompose_con
 
 def test_a_missing_library_fails_before_the_run_dir_exists(tmp_path, recompose_config):
     with pytest.raises(Exception, match="no library at"):
-        run_evaluation(replace(recompose_config, library=str(tmp_path / "none")), tmp_path / "run")
+        run_evaluation(
+            replace(recompose_config, run=recompose_config.run.override(library=str(tmp_path / "none"))),
+            tmp_path / "run",
+        )
     assert not (tmp_path / "run").exists()
 
 

@@ -8,6 +8,7 @@ import pytest
 
 from dr_core.evaluation import EpisodeRow, EvalConfig, EvalError, RunStore, code_version, record_path
 from dr_core.evaluation.store import HARNESS_ERROR
+from dr_core.run_config import RunConfig
 
 
 def row(method="bs", task="close_drawer", episode=0, seed=0, outcome="success"):
@@ -29,7 +30,7 @@ def row(method="bs", task="close_drawer", episode=0, seed=0, outcome="success"):
 
 @pytest.fixture
 def config():
-    return EvalConfig(library="lib", tasks=("close_drawer",), predictor="recompose")
+    return EvalConfig(run=RunConfig(library="lib", predictor={"kind": "recompose"}), tasks=("close_drawer",))
 
 
 def test_rows_are_stored_with_config_hash_and_code_version(tmp_path, config):

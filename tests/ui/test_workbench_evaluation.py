@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from dr_core.exceptions import DRError
+from dr_core.run_config import RunConfig
 from dr_core.workbench import evaluation as wb
 
 pytest.importorskip("mujoco")
@@ -15,14 +16,13 @@ def run_dir(library_dir, tmp_path):
     from dr_core.evaluation import EvalConfig, run_evaluation
 
     cfg = EvalConfig(
-        library=str(library_dir),
+        run=RunConfig(
+            library=str(library_dir), planner="expert", encoder="none", predictor={"kind": "recompose"}
+        ),
         tasks=("close_drawer",),
         seeds=1,
         episodes=1,
         max_steps=2,
-        predictor="recompose",
-        planner="expert",
-        encoder="none",
     )
     out = tmp_path / "runs" / "tiny"
     run_evaluation(cfg, out, progress=False)
@@ -109,7 +109,7 @@ def _row():
 def _tiny_run(run_dir):
     from dr_core.evaluation import EvalConfig, RunStore
 
-    cfg = EvalConfig(library="lib", tasks=("close_drawer",), predictor="recompose")
+    cfg = EvalConfig(run=RunConfig(library="lib", predictor={"kind": "recompose"}), tasks=("close_drawer",))
     with RunStore.create(run_dir, cfg, [{"name": "bs"}]) as store:
         store.add(_row())
     return run_dir
@@ -167,7 +167,7 @@ def test_a_run_being_written_is_shown(tmp_path):
     """A run whose first commits are still in its WAL (dr eval running) opens for reading."""
     from dr_core.evaluation import EvalConfig, RunStore
 
-    cfg = EvalConfig(library="lib", tasks=("close_drawer",), predictor="recompose")
+    cfg = EvalConfig(run=RunConfig(library="lib", predictor={"kind": "recompose"}), tasks=("close_drawer",))
     with RunStore.create(tmp_path / "run", cfg, []) as writer:
         assert (tmp_path / "run" / "run.db-wal").stat().st_size > 0
         with RunStore.open(tmp_path / "run") as reader:
