@@ -29,7 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--tasks",
         default="seen",
-        help="seen (default), unseen, unseen_l1, unseen_l2, all, or comma-separated task names",
+        help="seen (default), unseen, unseen_l1, unseen_l2, unseen_l3, all, or comma-separated task names",
     )
     p.add_argument("--episodes-per-task", type=int, default=5, help="demos per task (default 5)")
     p.add_argument("--out", required=True, type=Path, help="library directory (created if missing)")

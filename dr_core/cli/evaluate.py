@@ -65,8 +65,8 @@ def _add_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--tasks",
         default="unseen",
-        help="a split (unseen, unseen_l1, unseen_l2, seen, all) or a comma list; read from the env's "
-        "task registry (with --env rlbench: the AGNOSTOS lists)",
+        help="a split (unseen, unseen_l1, unseen_l2, unseen_l3, seen, all) or a comma list; read from "
+        "the env's task registry (with --env rlbench: the AGNOSTOS lists, no unseen_l3)",
     )
     p.add_argument(
         "--env",

@@ -31,7 +31,8 @@ class BuildReport:
 
 
 def resolve_tasks(spec: str) -> list[str]:
-    """A split name (seen, unseen, unseen_l1, unseen_l2, all) or comma-separated task names."""
+    """A split name (seen, unseen, unseen_l1, unseen_l2, unseen_l3, all) or comma-separated task
+    names."""
     from dr_core.envs.mujoco.tasks import SPLITS, get_task_class, task_names
 
     spec = spec.strip()

@@ -1,8 +1,8 @@
 """Environments: the embedded MuJoCo suite (default) behind an RLBench-like interface.
 
 ``make_env(task_name, ...)`` builds a task environment; ``task_names(split)`` and
-``list_tasks(split)`` read the registry (split: seen, unseen, unseen_l1, unseen_l2, all)
-without importing mujoco.
+``list_tasks(split)`` read the registry (split: seen, unseen, unseen_l1, unseen_l2, unseen_l3, all;
+unseen is Levels 1 and 2, as AGNOSTOS) without importing mujoco.
 """
 
 from __future__ import annotations

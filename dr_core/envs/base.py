@@ -28,7 +28,7 @@ class TaskInfo:
 
     name: str
     split: Split
-    level: int | None  # None for seen tasks; 1 or 2 for unseen ones (AGNOSTOS levels)
+    level: int | None  # None for seen tasks; 1 or 2 for unseen ones (AGNOSTOS levels), 3 compositional
     description: str
     objects: tuple[str, ...]  # every named object of the scene state
     movable_objects: tuple[str, ...]  # the graspable ones (Grasp/Release need these)

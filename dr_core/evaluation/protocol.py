@@ -40,6 +40,11 @@ def _rlbench_tasks(items: list[str]) -> tuple[str, ...]:
     }
     out: list[str] = []
     for item in items:
+        if item == "unseen_l3":  # the MuJoCo suite's own compositional tasks: not AGNOSTOS tasks
+            raise EvalError(
+                "the rlbench env has no Level-3 split (AGNOSTOS has Levels 1 and 2); splits: "
+                + ", ".join(splits)
+            )
         names = splits.get(item, (item,))
         for name in names:
             if name not in AGNOSTOS_TASKS:
@@ -53,8 +58,8 @@ def _rlbench_tasks(items: list[str]) -> tuple[str, ...]:
 
 
 def resolve_tasks(spec: str | Sequence[str], env: str = "mujoco") -> tuple[str, ...]:
-    """Task names from a split (seen, unseen, unseen_l1, unseen_l2, all) or a comma list: the
-    MuJoCo suite's registry, or with ``env="rlbench"`` the AGNOSTOS lists."""
+    """Task names from a split (seen, unseen, unseen_l1, unseen_l2, unseen_l3, all) or a comma
+    list: the MuJoCo suite's registry, or with ``env="rlbench"`` the AGNOSTOS lists (no Level 3)."""
     from dr_core.envs import SPLITS, task_names
     from dr_core.envs.exceptions import UnknownTaskError
 

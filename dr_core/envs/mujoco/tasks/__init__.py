@@ -3,7 +3,10 @@
 Mirrors AGNOSTOS (docs/tasks.md has one row per AGNOSTOS task): the **seen** tasks form the
 library; **Level-1** unseen tasks reuse seen motion patterns on novel objects or goals;
 **Level-2** unseen tasks compose seen skills anew. A task that shares a name with AGNOSTOS has
-its split and level; the suite's extra tasks follow them. Reading the registry needs no mujoco.
+its split and level; the suite's extra tasks follow them. **Level-3** ("compositional") unseen
+tasks are the suite's own: each chains two or three seen tasks' patterns in one episode, so no
+one seen task's demos hold its plan (split ``unseen_l3``; the AGNOSTOS ``unseen`` split stays
+Level 1 and 2). Reading the registry needs no mujoco.
 """
 
 from __future__ import annotations
@@ -38,6 +41,17 @@ from dr_core.envs.mujoco.tasks.composite import (
     TakePlateOffColoredDishRack,
     TakeUsbOutOfComputer,
     UnplugCharger,
+)
+from dr_core.envs.mujoco.tasks.compositional import (
+    PutBlockInBinThenPressButton,
+    PutBlockInBoxAndClose,
+    PutBlockInDrawerAndClose,
+    PutCupInSinkAndTurnTap,
+    PutMoneyInSafeAndTurnKnob,
+    StackCupsThenPressButton,
+    TakeBlockFromDrawerAndClose,
+    TakeBlockOutOfDrawer,
+    TakeLidFromDrawerAndCloseJar,
 )
 from dr_core.envs.mujoco.tasks.household import (
     CloseJar,
@@ -125,22 +139,32 @@ _TASK_CLASSES: tuple[type[Task], ...] = (
     # unseen, Level-2: extra
     PushButtonsInOrder,
     PutTwoBlocksInBin,
+    # unseen, Level-3: compositional
+    PutBlockInBoxAndClose,
+    PutBlockInDrawerAndClose,
+    TakeBlockOutOfDrawer,
+    TakeBlockFromDrawerAndClose,
+    TakeLidFromDrawerAndCloseJar,
+    StackCupsThenPressButton,
+    PutBlockInBinThenPressButton,
+    PutMoneyInSafeAndTurnKnob,
+    PutCupInSinkAndTurnTap,
 )
 TASKS: dict[str, type[Task]] = {cls.name: cls for cls in _TASK_CLASSES}
-SPLITS = ("seen", "unseen", "unseen_l1", "unseen_l2", "all")
+SPLITS = ("seen", "unseen", "unseen_l1", "unseen_l2", "unseen_l3", "all")
 
 
 def task_names(split: str = "all") -> list[str]:
-    """Task names of a split: seen, unseen, unseen_l1, unseen_l2 or all (registry order)."""
+    """Task names of a split: seen, unseen (Levels 1 and 2, as AGNOSTOS), unseen_l1, unseen_l2,
+    unseen_l3 or all (registry order)."""
     if split not in SPLITS:
         raise UnknownTaskError(f"unknown split {split!r}; valid: {', '.join(SPLITS)}")
     out = []
     for cls in _TASK_CLASSES:
         if (
             split == "all"
-            or cls.split == split
-            or (split == "unseen_l1" and cls.split == "unseen" and cls.level == 1)
-            or (split == "unseen_l2" and cls.split == "unseen" and cls.level == 2)
+            or (cls.split == split and cls.level != 3)
+            or (split == f"unseen_l{cls.level}" and cls.split == "unseen")
         ):
             out.append(cls.name)
     return out
