@@ -118,6 +118,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--tabs", default="library,retrieval,rollout,evaluation,robot,settings", help="which to take"
     )
+    p.add_argument(
+        "--coverage-task",
+        help="also take retrieval_coverage.png: the Retrieval tab's coverage view on this task "
+        "(e.g. a Level-3 task, whose plan no single seen task's demos hold)",
+    )
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix="dr-shots-"))
@@ -153,6 +158,8 @@ def main(argv: list[str] | None = None) -> int:
             shot(d, args.out, "library")
         if "retrieval" in want:
             retrieval(d, slow, args.out, task)
+        if args.coverage_task:
+            coverage(d, slow, args.out, args.coverage_task)
         if "rollout" in want:
             rollout(d, slow, args.out)
         if "evaluation" in want:
@@ -197,6 +204,26 @@ def retrieval(d, slow, out: Path, task: str) -> None:
     slow.until(lambda drv: value_of(drv, "#ret-reply textarea").strip())
     time.sleep(1)
     shot(d, out, "retrieval", top_id="ret-ranking")
+
+
+def coverage(d, slow, out: Path, task: str) -> None:
+    """Load ``task``'s scene, plan and retrieve; shoot the coverage view (gap, picks, gap after)."""
+    from selenium.webdriver.common.by import By
+
+    open_tab(d, "Retrieval and prompt")
+    option = f"#ret-task li[role=option][aria-label='{task}']"
+    d.find_element(By.CSS_SELECTOR, "#ret-task input").click()
+    slow.until(lambda drv: drv.find_elements(By.CSS_SELECTOR, option))
+    d.find_element(By.CSS_SELECTOR, option).click()
+    click(d, "ret-load")
+    slow.until(lambda drv: f"task {task}" in text_of(drv, "#ret-title"))
+    time.sleep(2)
+    click(d, "ret-plan")
+    slow.until(lambda drv: value_of(drv, "#ret-plan-text textarea").strip())
+    click(d, "ret-rank")
+    slow.until(lambda drv: "coverage picks" in text_of(drv, "#ret-coverage"))
+    time.sleep(1)
+    shot(d, out, "retrieval_coverage", top_id="ret-coverage")
 
 
 def rollout(d, slow, out: Path) -> None:

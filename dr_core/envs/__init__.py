@@ -27,7 +27,7 @@ from dr_core.envs.exceptions import (
     StateError,
     UnknownTaskError,
 )
-from dr_core.envs.mujoco.tasks import SPLITS, list_tasks, task_info, task_names
+from dr_core.envs.mujoco.tasks import SPLITS, list_tasks, menu_task_names, task_info, task_names
 
 BACKENDS = ("mujoco", "rlbench")
 
@@ -76,6 +76,7 @@ __all__ = [
     "UnknownTaskError",
     "as_target",
     "list_tasks",
+    "menu_task_names",
     "make_env",
     "task_info",
     "task_names",

@@ -22,10 +22,13 @@ import numpy as np
 
 from dr_core.evaluation.grids import make_grid
 from dr_core.evaluation.protocol import EvalConfig, draw_test_episodes
-from dr_core.evaluation.report import task_level
+from dr_core.evaluation.report import LEVELS, task_level
 from dr_core.methods import RANDOM_SEED_BASE, build_planner
 from dr_core.retrieve import coverage_tokens
 from dr_core.retrieve.selection import select_demos
+
+# The level groups of every table: (level, key suffix); None is every task
+_GROUPS: tuple[tuple[int | None, str], ...] = (*((lvl, f"l{lvl}") for lvl in LEVELS), (None, "all"))
 
 
 def verb_edit_distance(a: Sequence[Any], b: Sequence[Any]) -> int:
@@ -206,14 +209,14 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
         c["name"]: {
             f"{field}_{lvl_name}": level_mean(lvl, field, c["name"])
             for field in ("recall", "recall_random")
-            for lvl, lvl_name in ((1, "l1"), (2, "l2"), (None, "all"))
+            for lvl, lvl_name in _GROUPS
         }
         for c in configs
     }
     plan = {
         f"{field}_{lvl_name}": level_mean(lvl, field)
         for field in ("plan_match", "plan_match_random", "recall_ceiling", "plan_f1", "plan_verb_edit")
-        for lvl, lvl_name in ((1, "l1"), (2, "l2"), (None, "all"))
+        for lvl, lvl_name in _GROUPS
     }
     return {
         "config": config.to_dict(),
@@ -233,27 +236,35 @@ def quality_markdown(result: dict[str, Any]) -> str:
     def f(x: float | None) -> str:
         return "-" if x is None else f"{100 * x:.1f}"
 
+    # L-1 and L-2 always, as the paper; L-3 where the run has compositional tasks
+    groups = [g for lvl, g in _GROUPS if lvl != 3 or any(v["level"] == 3 for v in result["tasks"].values())]
+    heads = [g.replace("l", "L-") if g != "all" else "All" for g in groups]
+
+    def cells(d: dict[str, Any], field: str) -> str:
+        return " | ".join(f(d.get(f"{field}_{g}")) for g in groups)
+
     lines = [
         "# Retrieval quality (no LLM)",
         "",
         "Skill-token recall (%) of the expert plan's coverage tokens by the selected demo set; "
         "random: as many demos drawn at random.",
         "",
-        "| Configuration | selection | k_sim | k_cov | L-1 | L-2 | All "
-        "| random L-1 | random L-2 | random All |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| Configuration | selection | k_sim | k_cov | "
+        + " | ".join(heads)
+        + " | "
+        + " | ".join(f"random {h}" for h in heads)
+        + " |",
+        "|---|---|---|---|" + "---|" * (2 * len(groups)),
     ]
     for c in result["configurations"]:
         s = result["summary"][c["name"]]
         lines.append(
-            f"| {c['name']} | {c['selection']} | {c['k_sim']} | {c['k_cov']} | {f(s['recall_l1'])} | "
-            f"{f(s['recall_l2'])} | {f(s['recall_all'])} | {f(s['recall_random_l1'])} | "
-            f"{f(s['recall_random_l2'])} | {f(s['recall_random_all'])} |"
+            f"| {c['name']} | {c['selection']} | {c['k_sim']} | {c['k_cov']} | {cells(s, 'recall')} | "
+            f"{cells(s, 'recall_random')} |"
         )
     p = result["plan_match"]
     lines.append(
-        f"| whole library (ceiling) | - | - | - | {f(p['recall_ceiling_l1'])} | "
-        f"{f(p['recall_ceiling_l2'])} | {f(p['recall_ceiling_all'])} | | | |"
+        f"| whole library (ceiling) | - | - | - | {cells(p, 'recall_ceiling')} |" + " |" * len(groups)
     )
     note = (
         " (expert planner: S_hat is the expert plan by construction)" if result["planner"] == "expert" else ""
@@ -262,12 +273,10 @@ def quality_markdown(result: dict[str, Any]) -> str:
         "",
         f"Plan match (%): S_hat == expert plan{note}; random: a random library demo's skill sequence.",
         "",
-        "| | L-1 | L-2 | All |",
-        "|---|---|---|---|",
-        f"| planner ({result['planner']}) | {f(p['plan_match_l1'])} | {f(p['plan_match_l2'])} | "
-        f"{f(p['plan_match_all'])} |",
-        f"| random demo | {f(p['plan_match_random_l1'])} | {f(p['plan_match_random_l2'])} | "
-        f"{f(p['plan_match_random_all'])} |",
+        "| | " + " | ".join(heads) + " |",
+        "|---|" + "---|" * len(groups),
+        f"| planner ({result['planner']}) | {cells(p, 'plan_match')} |",
+        f"| random demo | {cells(p, 'plan_match_random')} |",
         "",
     ]
     planner = (

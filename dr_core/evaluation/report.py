@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from dr_core.evaluation.paired import paired_difference
 from dr_core.evaluation.reference import (
     DIFFERENT_BENCHMARK,
     abbreviation,
@@ -25,9 +26,12 @@ from dr_core.evaluation.reference import (
 )
 from dr_core.evaluation.store import HARNESS_ERROR, EpisodeRow, RunStore
 
+LEVELS = (1, 2, 3)  # AGNOSTOS's Levels 1 and 2, and the MuJoCo suite's compositional Level 3
+
 
 def task_level(task: str) -> int | None:
-    """1 or 2 for an unseen task (MuJoCo suite or AGNOSTOS), None for a seen one."""
+    """1, 2 (MuJoCo suite or AGNOSTOS) or 3 (the suite's compositional tasks) for an unseen
+    task, None for a seen one."""
     from dr_core.envs import task_info
     from dr_core.envs.exceptions import UnknownTaskError
 
@@ -80,12 +84,9 @@ def summarize(
             ]
             return {**_stat(per_seed), "seeds": len(per_seed)}
 
-        l1 = [t for t in tasks if levels[t] == 1]
-        l2 = [t for t in tasks if levels[t] == 2]
         out[m] = {
             "tasks": per_task,
-            "level1": group(l1),
-            "level2": group(l2),
+            **{f"level{lvl}": group([t for t in tasks if levels[t] == lvl]) for lvl in LEVELS},
             "overall": group(list(tasks)),
             "outcomes": outcomes.get(m, {}),
         }
@@ -162,6 +163,7 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
     summary = summarize(rows, cfg.tasks, methods, cfg.seeds)
     extras = method_extras(metrics, cfg.tasks, methods, cfg.seeds)
     planners = {m["name"]: _plan_column(m, extras[m["name"]], cfg.run.planner) for m in info["methods"]}
+    levels = {t: task_level(t) for t in cfg.tasks}
     expected = cfg.episodes * cfg.seeds * len(cfg.tasks)
     agnostos = is_agnostos_run(cfg.tasks)
     return {
@@ -176,11 +178,37 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
         "harness_errors": sum(r.outcome == HARNESS_ERROR for r in rows),
         "results": summary,
         "extras": extras,
+        "coverage_gain": coverage_gain(rows, info["methods"], cfg.run.planner, levels),
         "planners": planners,
         "seed_variation": cfg.seed_variation,
         "rotation_rounding": cfg.dr_config.codec.rotation_rounding,
         "benchmark_note": None if agnostos else DIFFERENT_BENCHMARK,
         "reference": [r.__dict__ for r in reference_results()] if agnostos else [],
+    }
+
+
+def coverage_gain(
+    rows: list[EpisodeRow], methods: list[dict[str, Any]], planner: str, levels: dict[str, int | None]
+) -> dict[str, Any] | None:
+    """cdl - ddl on the run's own planner (not an oracle-plan row), per level and overall, with
+    paired bootstrap intervals; None when the run lacks either method."""
+    by_value = {
+        m.get("value"): m["name"]
+        for m in methods
+        if m.get("value") in ("ddl", "cdl") and m.get("planner", planner) == planner
+    }
+    if set(by_value) != {"ddl", "cdl"}:
+        return None
+    groups = {f"level{lvl}": [t for t, v in levels.items() if v == lvl] for lvl in LEVELS}
+    groups["overall"] = list(levels)
+    return {
+        "a": by_value["cdl"],
+        "b": by_value["ddl"],
+        **{
+            k: paired_difference(rows, by_value["cdl"], by_value["ddl"], ts).to_dict()
+            for k, ts in groups.items()
+            if ts
+        },
     }
 
 
@@ -191,12 +219,14 @@ def _fmt(stat: dict[str, Any], with_std: bool = True) -> str:
 
 
 def to_markdown(report: dict[str, Any]) -> str:
-    """The paper's layout: one row per method, Level-1 tasks | L-1 | Level-2 tasks | L-2 | All."""
+    """The paper's layout: one row per method, Level-1 tasks | L-1 | Level-2 tasks | L-2 | All;
+    a run with Level-3 tasks has their group and L-3 before All."""
     tasks = report["tasks"]
-    l1 = [t["name"] for t in tasks if t["level"] == 1]
-    l2 = [t["name"] for t in tasks if t["level"] == 2]
-    other = [t["name"] for t in tasks if t["level"] not in (1, 2)]
-    cols = [*l1, "L-1", *l2, "L-2", *other, "All"]
+    by_level = {lvl: [t["name"] for t in tasks if t["level"] == lvl] for lvl in LEVELS}
+    other = [t["name"] for t in tasks if t["level"] not in LEVELS]
+    shown = [lvl for lvl in LEVELS if lvl < 3 or by_level[lvl]]  # L-1 and L-2 always, as the paper
+    level_cols = {f"L-{lvl}": lvl for lvl in shown}
+    cols = [c for lvl in shown for c in (*by_level[lvl], f"L-{lvl}")] + [*other, "All"]
     head = ["Method", "Plan", *(abbreviation(c) for c in cols)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     extras = report.get("extras") or {}
@@ -206,10 +236,9 @@ def to_markdown(report: dict[str, Any]) -> str:
         copies = bool(extras.get(m["name"], {}).get("seeds", {}).get("copies"))
         cells = []
         for c in cols:
-            if c == "L-1":
-                cells.append(_fmt(res["level1"], not copies) if l1 else "-")
-            elif c == "L-2":
-                cells.append(_fmt(res["level2"], not copies) if l2 else "-")
+            if c in level_cols:
+                lvl = level_cols[c]
+                cells.append(_fmt(res[f"level{lvl}"], not copies) if by_level[lvl] else "-")
             elif c == "All":
                 cells.append(_fmt(res["overall"], not copies) + (" (seeds are copies)" if copies else ""))
             else:
@@ -225,6 +254,8 @@ def to_markdown(report: dict[str, Any]) -> str:
             if c in ("L-1", "L-2", "All"):
                 mean, std = ref[{"L-1": "level1", "L-2": "level2", "All": "overall"}[c]]
                 cells.append(f"{mean:.1f}" + (f" ± {std:.1f}" if std is not None else ""))
+            elif c in level_cols:  # AGNOSTOS has no Level 3
+                cells.append("-")
             else:
                 v = ref["tasks"].get(c)
                 cells.append("-" if v is None else f"{v:.1f}")
@@ -249,7 +280,8 @@ def to_markdown(report: dict[str, Any]) -> str:
         *lines,
         "",
     ]
-    out += _extras_markdown(report, [*l1, *l2, *other])
+    out += _coverage_gain_markdown(report.get("coverage_gain"), shown)
+    out += _extras_markdown(report, [*(t for lvl in shown for t in by_level[lvl]), *other])
     partial = {k: v for k, v in report["episodes_stored"].items() if v < n}
     if partial:
         out.append(
@@ -281,6 +313,28 @@ def to_markdown(report: dict[str, Any]) -> str:
                 "",
             ]
     return "\n".join(out)
+
+
+def _coverage_gain_markdown(gain: dict[str, Any] | None, levels: list[int]) -> list[str]:
+    if not gain:
+        return []
+    keys = [(f"L-{lvl}", f"level{lvl}") for lvl in levels] + [("All", "overall")]
+
+    def cell(d: dict[str, Any] | None) -> str:
+        if not d or d["mean"] is None:
+            return "-"
+        return f"{d['mean']:+.1f} [{d['low']:+.1f}, {d['high']:+.1f}] ({d['differing']}/{d['pairs']} differ)"
+
+    return [
+        f"What the coverage-aware library adds, {gain['a']} - {gain['b']} (success points over paired "
+        "episodes: same task, episode and seed; bootstrap 95% interval, stratified by task; how many "
+        "pairs' outcomes differ):",
+        "",
+        "| | " + " | ".join(k for k, _ in keys) + " |",
+        "|" + "---|" * (len(keys) + 1),
+        f"| {gain['a']} - {gain['b']} | " + " | ".join(cell(gain.get(v)) for _, v in keys) + " |",
+        "",
+    ]
 
 
 def _extras_markdown(report: dict[str, Any], tasks: list[str]) -> list[str]:
@@ -382,8 +436,11 @@ def write_figures(report: dict[str, Any], out_dir: Path) -> dict[str, Any]:
     )
     curve = go.Figure()
     names = [m["value"] or m["name"] for m in report["methods"]]
-    for key, label in (("level1", "Level-1"), ("level2", "Level-2"), ("overall", "All")):
-        stats = [report["results"][m["name"]][key] for m in report["methods"]]
+    present = {t["level"] for t in report["tasks"]}
+    curves = [(f"level{lvl}", f"Level-{lvl}") for lvl in LEVELS if lvl < 3 or lvl in present]
+    for key, label in [*curves, ("overall", "All")]:
+        none = {"mean": None, "std": None}  # a report stored before its run had this level
+        stats = [report["results"][m["name"]].get(key, none) for m in report["methods"]]
         curve.add_scatter(
             name=label,
             x=names,

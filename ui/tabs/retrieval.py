@@ -365,16 +365,14 @@ def export(ctx: UIContext, s: wb.RetrievalSession) -> str:
 
 # -- layout --------------------------------------------------------------------------------------
 def build(ctx: UIContext) -> None:
-    from dr_core.envs import task_names
+    from dr_core.envs import menu_task_names
 
-    unseen = task_names("unseen")
+    tasks = menu_task_names()
     state = gr.State(wb.RetrievalSession())
     ctx.retrieval_state = state  # the robot tab can take the last reply's actions
     c: dict[str, Any] = {}  # the view's components by name (VIEW)
     with gr.Row():
-        task = gr.Dropdown(
-            unseen + task_names("seen"), value=unseen[0] if unseen else None, label="task", elem_id="ret-task"
-        )
+        task = gr.Dropdown(tasks, value=tasks[0] if tasks else None, label="task", elem_id="ret-task")
         seed = gr.Number(0, precision=0, label="seed", elem_id="ret-seed")
         variation = gr.Dropdown(
             ["random", "0", "1", "2", "3"], value="random", label="variation", elem_id="ret-variation"

@@ -205,10 +205,10 @@ def iframe(url: str) -> str:
 
 
 def build(ctx: UIContext) -> None:
-    from dr_core.envs import task_names
+    from dr_core.envs import menu_task_names
 
     job = gr.State(None)
-    tasks = task_names("unseen") + task_names("seen")
+    tasks = menu_task_names()
     with gr.Row():
         env = gr.Dropdown(
             available_envs(),

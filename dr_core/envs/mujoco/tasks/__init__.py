@@ -170,6 +170,12 @@ def task_names(split: str = "all") -> list[str]:
     return out
 
 
+def menu_task_names() -> list[str]:
+    """Every task, the unseen ones first (Levels 1, 2, then 3) and the seen ones after: the
+    order a task picker lists them in."""
+    return task_names("unseen") + task_names("unseen_l3") + task_names("seen")
+
+
 def get_task_class(name: str) -> type[Task]:
     """The task class of ``name``; the error lists every valid name."""
     try:
@@ -190,4 +196,13 @@ def list_tasks(split: str = "all") -> list[TaskInfo]:
     return [task_info(n) for n in task_names(split)]
 
 
-__all__ = ["SPLITS", "TASKS", "Task", "get_task_class", "list_tasks", "task_info", "task_names"]
+__all__ = [
+    "SPLITS",
+    "TASKS",
+    "Task",
+    "get_task_class",
+    "list_tasks",
+    "menu_task_names",
+    "task_info",
+    "task_names",
+]
