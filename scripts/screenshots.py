@@ -214,14 +214,17 @@ def coverage(d, slow, out: Path, task: str) -> None:
     option = f"#ret-task li[role=option][aria-label='{task}']"
     d.find_element(By.CSS_SELECTOR, "#ret-task input").click()
     slow.until(lambda drv: drv.find_elements(By.CSS_SELECTOR, option))
-    d.find_element(By.CSS_SELECTOR, option).click()
+    item = d.find_element(By.CSS_SELECTOR, option)
+    d.execute_script("arguments[0].scrollIntoView({block: 'center'});", item)  # a long list
+    item.click()
     click(d, "ret-load")
-    slow.until(lambda drv: f"task {task}" in text_of(drv, "#ret-title"))
+    slow.until(lambda drv: task in text_of(drv, "#ret-title"))
     time.sleep(2)
     click(d, "ret-plan")
     slow.until(lambda drv: value_of(drv, "#ret-plan-text textarea").strip())
     click(d, "ret-rank")
-    slow.until(lambda drv: "coverage picks" in text_of(drv, "#ret-coverage"))
+    slow.until(lambda drv: "dynamic" in text_of(drv, "#ret-ranking"))
+    slow.until(lambda drv: "gap after the dynamic library" in text_of(drv, "#ret-coverage"))
     time.sleep(1)
     shot(d, out, "retrieval_coverage", top_id="ret-coverage")
 

@@ -678,8 +678,8 @@ def retrieve(ws: Any, s: RetrievalSession) -> tuple[list[list[Any]], dict[str, A
                 note,
             ]
         )
+    # The gap and the picks first: the plan's whole token list is long and comes last.
     coverage = {
-        "plan tokens": record.get("plan_tokens", []),
         "gap after the dynamic library": record.get("gap_before", []),
         "coverage picks": [
             {"demo": d["demo_id"], "Score": d["coverage_score"], "fills": d["new_tokens"]}
@@ -691,6 +691,7 @@ def retrieve(ws: Any, s: RetrievalSession) -> tuple[list[list[Any]], dict[str, A
         "gap tokens in no library demo": p.library.retriever(p.config.retrieval).tokens_in_no_demo(
             record.get("gap_before", [])
         ),
+        "plan tokens": record.get("plan_tokens", []),
     }
     s._commit("ranking", basis, retrieval=record, ranking=rows, coverage=coverage)
     return rows, coverage

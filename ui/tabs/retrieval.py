@@ -60,7 +60,7 @@ PANEL_STAGES = {
     "ranking": ("ranking", "dual-library ranking"),
     "coverage": (
         "ranking",
-        "coverage view: plan tokens, gap, coverage picks, gap after, gap tokens no demo holds",
+        "coverage view: gap, coverage picks, gap after, gap tokens no demo holds, plan tokens",
     ),
     "prompt_text": ("prompt", "prompt"),
     "tokens": ("prompt", "tokens per section"),
@@ -409,7 +409,7 @@ def build(ctx: UIContext) -> None:
         elem_id="ret-ranking",
         max_height=320,
     )
-    c["coverage"] = gr.JSON(label=PANEL_STAGES["coverage"][1], elem_id="ret-coverage")
+    c["coverage"] = gr.JSON(label=PANEL_STAGES["coverage"][1], open=True, elem_id="ret-coverage")
     with gr.Row():
         prompt_b = gr.Button("Build prompt", elem_id="ret-prompt", scale=3)
         prompt_stop = gr.Button("Stop", variant="stop", size="sm", elem_id="ret-prompt-stop", scale=1)

@@ -42,17 +42,7 @@ from dr_core.envs.mujoco.tasks.composite import (
     TakeUsbOutOfComputer,
     UnplugCharger,
 )
-from dr_core.envs.mujoco.tasks.compositional import (
-    PutBlockInBinThenPressButton,
-    PutBlockInBoxAndClose,
-    PutBlockInDrawerAndClose,
-    PutCupInSinkAndTurnTap,
-    PutMoneyInSafeAndTurnKnob,
-    StackCupsThenPressButton,
-    TakeBlockFromDrawerAndClose,
-    TakeBlockOutOfDrawer,
-    TakeLidFromDrawerAndCloseJar,
-)
+from dr_core.envs.mujoco.tasks.compositional import LEVEL3_TASKS
 from dr_core.envs.mujoco.tasks.household import (
     CloseJar,
     InsertOntoSquarePeg,
@@ -139,16 +129,8 @@ _TASK_CLASSES: tuple[type[Task], ...] = (
     # unseen, Level-2: extra
     PushButtonsInOrder,
     PutTwoBlocksInBin,
-    # unseen, Level-3: compositional
-    PutBlockInBoxAndClose,
-    PutBlockInDrawerAndClose,
-    TakeBlockOutOfDrawer,
-    TakeBlockFromDrawerAndClose,
-    TakeLidFromDrawerAndCloseJar,
-    StackCupsThenPressButton,
-    PutBlockInBinThenPressButton,
-    PutMoneyInSafeAndTurnKnob,
-    PutCupInSinkAndTurnTap,
+    # unseen, Level-3: compositional (in compositional.py's order)
+    *LEVEL3_TASKS,
 )
 TASKS: dict[str, type[Task]] = {cls.name: cls for cls in _TASK_CLASSES}
 SPLITS = ("seen", "unseen", "unseen_l1", "unseen_l2", "unseen_l3", "all")
