@@ -124,6 +124,14 @@ def main(argv: list[str] | None = None) -> int:
         "(e.g. a Level-3 task, whose plan no single seen task's demos hold)",
     )
     args = p.parse_args(argv)
+    if args.coverage_task:
+        from dr_core.envs import task_info
+        from dr_core.envs.exceptions import UnknownTaskError
+
+        try:
+            task_info(args.coverage_task)
+        except UnknownTaskError as e:  # before the app and the browser start
+            p.error(str(e))
     args.out.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix="dr-shots-"))
     runs = work / "runs"

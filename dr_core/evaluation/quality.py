@@ -27,8 +27,11 @@ from dr_core.methods import RANDOM_SEED_BASE, build_planner
 from dr_core.retrieve import coverage_tokens
 from dr_core.retrieve.selection import select_demos
 
-# The level groups of every table: (level, key suffix); None is every task
-_GROUPS: tuple[tuple[int | None, str], ...] = (*((lvl, f"l{lvl}") for lvl in LEVELS), (None, "all"))
+# The level groups of every table: (level, key suffix, column head); None is every task
+_GROUPS: tuple[tuple[int | None, str, str], ...] = (
+    *((lvl, f"l{lvl}", f"L-{lvl}") for lvl in LEVELS),
+    (None, "all", "All"),
+)
 
 
 def verb_edit_distance(a: Sequence[Any], b: Sequence[Any]) -> int:
@@ -209,14 +212,14 @@ def retrieval_quality(config: EvalConfig, *, workspace: Any = None) -> dict[str,
         c["name"]: {
             f"{field}_{lvl_name}": level_mean(lvl, field, c["name"])
             for field in ("recall", "recall_random")
-            for lvl, lvl_name in _GROUPS
+            for lvl, lvl_name, _ in _GROUPS
         }
         for c in configs
     }
     plan = {
         f"{field}_{lvl_name}": level_mean(lvl, field)
         for field in ("plan_match", "plan_match_random", "recall_ceiling", "plan_f1", "plan_verb_edit")
-        for lvl, lvl_name in _GROUPS
+        for lvl, lvl_name, _ in _GROUPS
     }
     return {
         "config": config.to_dict(),
@@ -237,8 +240,9 @@ def quality_markdown(result: dict[str, Any]) -> str:
         return "-" if x is None else f"{100 * x:.1f}"
 
     # L-1 and L-2 always, as the paper; L-3 where the run has compositional tasks
-    groups = [g for lvl, g in _GROUPS if lvl != 3 or any(v["level"] == 3 for v in result["tasks"].values())]
-    heads = [g.replace("l", "L-") if g != "all" else "All" for g in groups]
+    has_l3 = any(v["level"] == 3 for v in result["tasks"].values())
+    shown = [(g, head) for lvl, g, head in _GROUPS if lvl != 3 or has_l3]
+    groups, heads = [g for g, _ in shown], [head for _, head in shown]
 
     def cells(d: dict[str, Any], field: str) -> str:
         return " | ".join(f(d.get(f"{field}_{g}")) for g in groups)
