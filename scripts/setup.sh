@@ -4,6 +4,7 @@
 #
 #   bash scripts/setup.sh app    # what the dashboard needs (sim, models, ui), then .venv/bin/python app.py
 #   bash scripts/setup.sh test   # the above plus the test tools and a headless browser
+#   bash scripts/setup.sh lerobot  # only the LeRobot env for dr import-lerobot / export-lerobot
 #
 # Everything goes into .venv (a system Python that is "externally managed", PEP 668, refuses
 # pip installs; a venv works the same on every Python). Safe to re-run: it installs only what
@@ -14,8 +15,10 @@ target="${1:-app}"
 case "$target" in
   app) extras="sim,models,ui,xarm" ;;
   test) extras="sim,models,ui,xarm,eval,test,dev,llm-server" ;;
-  *) echo "usage: bash scripts/setup.sh [app|test]  (got '$target')" >&2; exit 2 ;;
+  lerobot) extras="" ;;
+  *) echo "usage: bash scripts/setup.sh [app|test|lerobot]  (got '$target')" >&2; exit 2 ;;
 esac
+LEROBOT_VERSION="0.4.4"
 
 # llama.cpp: one pinned release, built for a portable x86-64 target (AVX2/FMA/F16C). pip's
 # default build is -march=native, and on CPUs with AVX-512/AMX its kernels crash on the first
@@ -45,6 +48,26 @@ else
 fi
 
 PY="${PYTHON:-python3}"
+# LeRobot interchange runs lerobot in an env of its own (.venv-lerobot): lerobot pins
+# torch<2.11, while this env's torch is the 2.13 CPU wheel. dr import-lerobot and
+# dr export-lerobot talk to it through a child process (dr_core/data/lerobot/bridge.py).
+lerobot_env() {
+  local lpy="$PWD/.venv-lerobot/bin/python"
+  if [ ! -x "$lpy" ]; then
+    echo "creating .venv-lerobot with lerobot $LEROBOT_VERSION (about 8 GB: torch, torchvision, av, datasets)"
+    "$PY" -m venv .venv-lerobot
+  fi
+  if ! "$lpy" -c "import lerobot, sys; sys.exit(lerobot.__version__ != '$LEROBOT_VERSION')" 2>/dev/null; then
+    PIP_ROOT_USER_ACTION=ignore "$lpy" -m pip -q --disable-pip-version-check install "lerobot==$LEROBOT_VERSION" 2>&1 |
+      { grep -v -e "is ignored: it is neither a file nor a directory" -e "does not provide the extra" || true; }
+  fi
+  echo "lerobot env: $lpy (lerobot $("$lpy" -c 'import lerobot; print(lerobot.__version__)'))"
+}
+if [ "$target" = lerobot ]; then
+  lerobot_env
+  exit 0
+fi
+
 if [ ! -x .venv/bin/python ]; then
   echo "creating .venv with $("$PY" --version 2>&1)"
   if ! "$PY" -m venv .venv 2>/dev/null; then
@@ -118,4 +141,5 @@ if [ "$llama_ok" = 1 ]; then
     llama_fail "the llama.cpp probe failed (see above)"
   fi
 fi
+[ "$target" = test ] && lerobot_env
 echo "set-up done ($target): run the dashboard with .venv/bin/python app.py"

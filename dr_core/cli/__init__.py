@@ -18,6 +18,7 @@ _SUBCOMMANDS = [
     "dr_core.cli.evaluate",
     "dr_core.cli.import_rlbench",
     "dr_core.cli.labels",
+    "dr_core.cli.lerobot",
     "dr_core.cli.retrieve",
     "dr_core.cli.rollout",
     "dr_core.cli.train_embedded",

@@ -89,6 +89,8 @@ class DemoRecording:
     dense_frames: int
     keyframe_frames: tuple[int, ...]
     descriptions: tuple[str, ...]
+    # The sampled physics states, for a dense export; not part of the record's identity.
+    trajectory: DenseTrajectory | None = field(default=None, compare=False, repr=False)
 
 
 def collect_demo(
@@ -184,4 +186,5 @@ def collect_demo(
         dense_frames=len(traj),
         keyframe_frames=tuple(kf),
         descriptions=tuple(descriptions),
+        trajectory=traj,
     )

@@ -1,0 +1,18 @@
+"""LeRobot interchange: read and write LeRobot datasets (format v3.0) through lerobot's own
+classes, which run in a child process (:mod:`~dr_core.data.lerobot.bridge`)."""
+
+from dr_core.data.lerobot.client import LeRobotBridge, LeRobotError, find_lerobot_python
+from dr_core.data.lerobot.export import ExportReport, export_lerobot
+from dr_core.data.lerobot.layout import DatasetInfo, FeatureKeys, choose_keys, read_info
+
+__all__ = [
+    "DatasetInfo",
+    "ExportReport",
+    "FeatureKeys",
+    "LeRobotBridge",
+    "LeRobotError",
+    "choose_keys",
+    "export_lerobot",
+    "find_lerobot_python",
+    "read_info",
+]
