@@ -80,6 +80,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--repo-id", help="the dataset's repo id (default local/<out name>)")
     e.add_argument("--fps", type=int, default=10, help="frame rate written in info.json (default 10)")
     e.add_argument("--cameras", nargs="+", metavar="CAM", help="cameras to write (default: the library's)")
+    e.add_argument("--limit", type=int, metavar="N", help="export only the first N demos")
     e.add_argument("--lerobot-python", help=_PYTHON_HELP)
     e.add_argument("--json", action="store_true", help="print the report as JSON")
     e.set_defaults(func=run_export)
@@ -134,6 +135,7 @@ def run_export(args: argparse.Namespace) -> int:
         repo_id=args.repo_id,
         fps=args.fps,
         cameras=tuple(args.cameras) if args.cameras else None,
+        limit=args.limit,
         python=args.lerobot_python,
         progress=_progress(args.json),
     )

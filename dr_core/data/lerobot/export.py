@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 import shutil
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -112,14 +112,20 @@ def export_lerobot(
     repo_id: str | None = None,
     fps: int = 10,
     cameras: tuple[str, ...] | None = None,
+    limit: int | None = None,
     python: str | Path | None = None,
     progress: Callable[[int, int, str], None] | None = None,
 ) -> ExportReport:
-    """Write the library at ``library`` as a LeRobot dataset at ``out`` (which must not exist)."""
+    """Write the library at ``library`` as a LeRobot dataset at ``out`` (which must not exist);
+    ``limit`` keeps the first demos only."""
     out = Path(out)
     if out.exists():
         raise LeRobotError(f"{out} already exists; give a new folder for the LeRobot dataset")
     lib = load_library(library)
+    if limit is not None:
+        if limit < 1:
+            raise LeRobotError(f"limit must be at least 1 demo, got {limit}")
+        lib = replace(lib, demos=lib.demos[:limit])
     if not lib.demos:
         raise LeRobotError(f"the library at {library} has no demos to export")
     meta = lib.metadata
