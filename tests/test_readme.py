@@ -78,6 +78,10 @@ LIMITS: dict[str, list[str] | None] = {
     "python3 benchmarks/bench_eval.py": ["--tasks", "@unseen1", "--episodes", "1", "--workers", "1"],
     "python3 -m dr_core.llm.probe": ["--tokens", "4"],
     "python3 benchmarks/bench_library_load.py": ["--repeat", "1"],
+    "dr export-lerobot": ["--limit", "3"],
+    "dr import-lerobot": None,
+    "python3 benchmarks/bench_rule_annotator.py": None,
+    "python3 benchmarks/bench_lerobot_import.py": ["--episodes", "2", "--frames", "60", "--size", "32"],
 }
 SETUP_APP = "bash scripts/setup.sh app && .venv/bin/python app.py"
 SETUP_TEST = "bash scripts/setup.sh test && .venv/bin/python -m pytest"

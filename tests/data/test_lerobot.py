@@ -280,3 +280,16 @@ def test_cli_errors_are_one_line_and_exit_2(tmp_path, capsys):
         == 2
     )
     assert "--lerobot-python names" in capsys.readouterr().err
+
+
+def test_the_prompt_says_which_object_positions_an_imported_demo_lacks(sim_dataset, tmp_path):
+    from dr_core.recompose.prompting.icl import PromptError, PromptExample
+
+    root, _ = sim_dataset
+    report = import_lerobot(root, tmp_path / "lib", LeRobotImportConfig(episodes=(0,)))
+    demo = report.demos[0]
+    codec = load_library(tmp_path / "lib").codec
+    with pytest.raises(
+        PromptError, match=r"no object positions at its first keyframe.*missing: bin, green_block"
+    ):
+        PromptExample.from_demo(demo, codec)

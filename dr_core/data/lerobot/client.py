@@ -12,6 +12,7 @@ import importlib.util
 import json
 import os
 import selectors
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -121,9 +122,7 @@ class LeRobotBridge:
                 self._proc.wait()
         self._sel.close()
         self._stderr.close()
-        for p in self.workdir.iterdir():
-            p.unlink()
-        self.workdir.rmdir()
+        shutil.rmtree(self.workdir, ignore_errors=True)
 
     def __enter__(self) -> LeRobotBridge:
         return self

@@ -118,7 +118,7 @@ def export_lerobot(
 ) -> ExportReport:
     """Write the library at ``library`` as a LeRobot dataset at ``out`` (which must not exist);
     ``limit`` keeps the first demos only."""
-    out = Path(out)
+    out = Path(out).absolute()  # the bridge runs in a folder of its own
     if out.exists():
         raise LeRobotError(f"{out} already exists; give a new folder for the LeRobot dataset")
     lib = load_library(library)

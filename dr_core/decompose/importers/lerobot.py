@@ -388,7 +388,7 @@ def import_lerobot(
     from dr_core.data.store import LibraryMetadata, LibraryStore, TaskMeta
 
     config = config or LeRobotImportConfig()
-    root, out = Path(root), Path(out)
+    root, out = Path(root).absolute(), Path(out).absolute()  # the bridge runs in a folder of its own
     if out.exists() and not dry_run:
         raise LeRobotError(f"{out} already exists; give a new folder for the library")
     info = read_info(root)

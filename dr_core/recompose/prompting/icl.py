@@ -99,6 +99,13 @@ class PromptExample:
             # Re-encoded from the stored pose, so the codec's rotation rounding applies.
             actions.append(codec.reencode(kf.action))
         skills = demo.skills
+        if not demo.keyframes[0].scene:
+            named = sorted({o for s in skills if s is not None for o in s.objects})
+            raise PromptError(
+                f"demo {demo.id!r} has no object positions at its first keyframe, and the prompt shows "
+                f"each demo's objects; missing: {', '.join(named) or 'every object'}. Give them when "
+                "importing (dr import-lerobot --objects FILE), or leave this demo out of the prompt"
+            )
         if require_skills and any(s is None for s in skills):
             missing = [k + 1 for k, s in enumerate(skills) if s is None]
             raise PromptError(
