@@ -1,7 +1,9 @@
-"""RLBench import from the dashboard: the same importer as `dr import-rlbench`."""
+"""Imports and exports from the dashboard: the same code as `dr import-rlbench`,
+`dr import-lerobot` and `dr export-lerobot`."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -27,3 +29,42 @@ def import_rlbench_folder(source: str, out_dir: str, tasks: str = "") -> tuple[s
     if report.demos:
         summary += f"\n\nwritten to {out}; open it with: python3 app.py --library {out}"
     return summary, report.to_dict()
+
+
+def import_lerobot_folder(
+    source: str,
+    out_dir: str,
+    labels: str = "auto",
+    progress: Callable[[int, int, str], None] | None = None,
+) -> str:
+    """``dr import-lerobot`` from the dashboard: the dataset at ``source`` into a new library at
+    ``out_dir``; returns the report. A failed import writes nothing and says why."""
+    from dr_core.decompose.importers.lerobot import LeRobotImportConfig, import_lerobot
+
+    src, out = Path(source.strip()).expanduser(), Path(out_dir.strip()).expanduser()
+    if not source.strip():
+        raise DRError("give the LeRobot dataset's folder (it holds meta/info.json)")
+    if not out_dir.strip():
+        raise DRError("give a new folder for the library to write")
+    report = import_lerobot(src, out, LeRobotImportConfig(labels=labels), progress=progress)
+    summary = report.summary()
+    if report.library is not None:
+        summary += (
+            f"\n\nwritten to {out}; review it with: python3 app.py --library {out} "
+            "(proposed labels show as 'proposed' until you edit them or Accept all)"
+        )
+    else:
+        summary += "\n\nnothing was written"
+    return summary
+
+
+def export_lerobot_library(
+    library: str | Path, out_dir: str, progress: Callable[[int, int, str], None] | None = None
+) -> str:
+    """``dr export-lerobot`` from the dashboard: this library as a LeRobot dataset at ``out_dir``."""
+    from dr_core.data.lerobot import export_lerobot
+
+    if not out_dir.strip():
+        raise DRError("give a new folder for the LeRobot dataset")
+    report = export_lerobot(library, Path(out_dir.strip()).expanduser(), progress=progress)
+    return report.summary() + "\n\nlerobot loads it with LeRobotDataset(repo_id, root=<that folder>)"

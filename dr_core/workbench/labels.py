@@ -17,16 +17,23 @@ from dr_core.data.records import Demo
 from dr_core.decompose.skills import SkillLabel, validate_labels
 from dr_core.exceptions import DRError, SkillLabelError
 
-STATUSES = ("unlabelled", "auto", "reviewed", "edited")
+STATUSES = ("unlabelled", "proposed", "auto", "reviewed", "edited")
 # RLBench's cameras, in the order the Library tab shows them.
 CAMERA_ORDER = ("front", "overhead", "left_shoulder", "right_shoulder", "wrist")
 DISPLAY_SUFFIX = "_display"  # a camera's display render (>= 256 px), beside its feature image
 EPISODE_COLUMNS = ["demo", "task", "split", "segments", "status", "flagged", "skills"]
 
 
+def is_proposal(source: str) -> bool:
+    """A label from an annotator that saw no simulator state (the rule annotator, a VLM): a
+    proposal until a person reviews it."""
+    return source == "rules" or source.startswith("vlm:")
+
+
 def label_status(demo: Demo, reviewed: bool = False) -> str:
-    """unlabelled (a segment has no label), edited (a person set at least one), reviewed (a
-    person checked the labels and marked them so, with no change since), or auto."""
+    """unlabelled (a segment has no label), reviewed (a person checked the labels and marked
+    them so, with no change since), edited (a person set at least one), proposed (a label is
+    a proposal of the rules or a VLM), or auto (the ground-truth annotator's)."""
     skills = demo.skills
     if any(s is None for s in skills):
         return "unlabelled"
@@ -34,6 +41,8 @@ def label_status(demo: Demo, reviewed: bool = False) -> str:
         return "reviewed"
     if any(s.source == "human" for s in skills if s is not None):
         return "edited"
+    if any(is_proposal(s.source) for s in skills if s is not None):
+        return "proposed"
     return "auto"
 
 
@@ -109,7 +118,7 @@ class DemoView:
     version: int
     flagged: bool
     flag_note: str
-    status: str  # label_status: unlabelled, auto, reviewed or edited
+    status: str  # label_status: unlabelled, proposed, auto, reviewed or edited
     frames: tuple[FrameView, ...]
     movable: tuple[str, ...]
     scene_objects: tuple[str, ...]
@@ -143,7 +152,7 @@ def demo_view(ws: Any, demo_id: str) -> DemoView:
         flag_note=summary.flag_note if summary else "",
         status=label_status(demo, demo.id in ws.store.reviewed_ids()),
         frames=tuple(frames),
-        movable=ws.movable_objects(demo.task),
+        movable=review_objects(ws, demo)[0],
         scene_objects=tuple(sorted(demo.keyframes[0].scene)),
     )
 
@@ -159,6 +168,20 @@ class LabelCheck:
         if self.ok and not self.warnings:
             return "valid"
         return "\n".join([f"error: {e}" for e in self.errors] + [f"warning: {w}" for w in self.warnings])
+
+
+def review_objects(ws: Any, demo: Demo) -> tuple[tuple[str, ...], set[str] | None]:
+    """(movable objects, object names) a demo's labels are checked against: the task registry's
+    and the scene's; for a task the registry does not know, the library's task metadata, and
+    for a demo recorded with no object positions the metadata's names (None: no name check)."""
+    movable = ws.movable_objects(demo.task)
+    meta = ws.store.metadata.tasks.get(demo.task)
+    if not movable and meta is not None:
+        movable = tuple(meta.movable_objects)
+    objects = set(demo.keyframes[0].scene) or (
+        set(meta.objects) if meta is not None and meta.objects else None
+    )
+    return movable, objects
 
 
 def check_label(ws: Any, demo_id: str, segment: int, text: str) -> LabelCheck:
@@ -179,7 +202,8 @@ def check_label(ws: Any, demo_id: str, segment: int, text: str) -> LabelCheck:
         return LabelCheck(ok=False, errors=(str(e),), warnings=())
     labels: list[SkillLabel | str | None] = list(demo.skills)
     labels[segment] = label
-    context = (demo.gripper_open, ws.movable_objects(demo.task), set(demo.keyframes[0].scene))
+    movable, objects = review_objects(ws, demo)
+    context = (demo.gripper_open, movable, objects)
     report = validate_labels(labels, *context, ws.store.vocabulary)
     errors, warnings = report.for_segment(segment)
     before = {str(w) for w in validate_labels(demo.skills, *context, ws.store.vocabulary).warnings}

@@ -29,7 +29,7 @@ def test_episode_list_and_filters(ws):
     assert all(verb in r[6] for r in wb.episode_rows(ws, wb.EpisodeFilter(skill=verb)))
     assert all(r[4] == "auto" for r in wb.episode_rows(ws, wb.EpisodeFilter(status="auto")))
     assert wb.episode_rows(ws, wb.EpisodeFilter(flagged=True)) == []
-    with pytest.raises(Exception, match="valid: unlabelled, auto, reviewed, edited"):
+    with pytest.raises(Exception, match="valid: unlabelled, proposed, auto, reviewed, edited"):
         wb.EpisodeFilter(status="great")
 
 

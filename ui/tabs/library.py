@@ -75,7 +75,8 @@ def _header(view: wb.DemoView) -> str:
     return (
         f"**{view.demo_id}** · task `{view.task}` · version {view.version} · labels {view.status}{flag}"
         f"\n\n> {view.instruction}\n\n"
-        f"movable: {', '.join(view.movable) or '(none)'} · scene objects: {', '.join(view.scene_objects)}"
+        f"movable: {', '.join(view.movable) or '(none)'} · scene objects: "
+        f"{', '.join(view.scene_objects) or '(no object positions recorded)'}"
     )
 
 
@@ -93,6 +94,8 @@ def _keyframe_panels(ctx: UIContext, view: wb.DemoView, k: int, camera: str) -> 
     if k == 0:
         return image, gallery, "", info, "o_0 is the start of the demo; labels belong to segments 1..K"
     info += f" · label source: {f.source or '-'}"
+    if wb.is_proposal(f.source) and view.status != "reviewed":
+        info += " · **proposed**: check it, then Save an edit or Accept all"
     msg = wb.check_label(ctx.ws, view.demo_id, k - 1, f.label).message if f.label else "unlabelled"
     return image, gallery, f.label, info, msg
 
@@ -312,7 +315,7 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
                 save_b = gr.Button("Save", variant="primary", elem_id="label-save")
                 undo_b = gr.Button("Undo", elem_id="label-undo")
                 redo_b = gr.Button("Redo", elem_id="label-redo")
-                review_b = gr.Button("Mark reviewed", elem_id="label-reviewed")
+                review_b = gr.Button("Accept all (mark reviewed)", elem_id="label-reviewed")
             status = gr.Markdown(elem_id="label-status")
             with gr.Row():
                 flag_c = gr.Checkbox(label="flag this demo", elem_id="flag-box")
@@ -393,6 +396,54 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
         flag_b.click(ui_handler(lambda s, f, n: flag(ctx, s, f, n)), [sel, flag_c, flag_note], status)
     )
     export_b.click(ui_handler(lambda: export(ctx)), None, export_f)
+    _lerobot_section(ctx)
+
+
+def _lerobot_section(ctx: UIContext) -> None:
+    """Import a LeRobot dataset into a new library, and export this library as one."""
+    from dr_core.decompose.importers.lerobot import LABEL_MODES
+    from dr_core.workbench import importing
+    from ui.access import policy_of
+
+    with gr.Accordion("Your own demos: LeRobot import and export", open=False, elem_id="lerobot"):
+        gr.Markdown(
+            "Reads a LeRobot dataset folder (format v3.0) with lerobot's own dataset class into a **new** "
+            "library: keyframes by the paper's rule, labels from the dataset's subtasks or proposed by "
+            "the rule annotator (shown as *proposed* until reviewed). Export writes this library as a "
+            "LeRobot dataset, the labels as its subtasks. Both need lerobot's env "
+            "(`bash scripts/setup.sh lerobot`)."
+        )
+        with gr.Row():
+            src = gr.Textbox(
+                label="LeRobot dataset folder", placeholder="~/lerobot/my_dataset", elem_id="lerobot-src"
+            )
+            out = gr.Textbox(
+                label="new library folder", placeholder="~/libraries/mine", elem_id="lerobot-out"
+            )
+            labels = gr.Radio(list(LABEL_MODES), value="auto", label="labels", elem_id="lerobot-labels")
+            import_b = gr.Button("Import", elem_id="lerobot-import")
+        import_r = gr.Textbox(label="import report", lines=5, elem_id="lerobot-report")
+        with gr.Row():
+            dest = gr.Textbox(
+                label="new dataset folder", placeholder="~/lerobot/exported", elem_id="lerobot-dest"
+            )
+            export_b = gr.Button("Export this library", elem_id="lerobot-export")
+        export_r = gr.Textbox(label="export report", lines=3, elem_id="lerobot-export-report")
+
+    def _steps(progress: gr.Progress):
+        return lambda i, total, what: progress((i, total), desc=what)
+
+    def _import(src_: str, out_: str, labels_: str, progress=gr.Progress()):  # noqa: B008 - Gradio's idiom
+        policy = policy_of(ctx)  # no login: only folders under the library or a --data-root
+        s, o = policy.check_path(src_, "LeRobot dataset folder"), policy.check_path(out_, "library folder")
+        return importing.import_lerobot_folder(str(s), str(o), labels_, progress=_steps(progress))
+
+    def _export(dest_: str, progress=gr.Progress()):  # noqa: B008
+        d = policy_of(ctx).check_path(dest_, "dataset folder")
+        return importing.export_lerobot_library(ctx.ws.root, str(d), progress=_steps(progress))
+
+    import_b.click(ui_handler(_import), [src, out, labels], import_r, api_name="import_lerobot")
+    export_b.click(ui_handler(_export), dest, export_r, api_name="export_lerobot")
 
 
 # Keyboard shortcuts: arrows step through keyframes, n / p through episodes (not while typing).
