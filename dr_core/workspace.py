@@ -237,7 +237,8 @@ class Workspace:
                         # The episode's own variation: the one reset(seed) draws, not variation 0.
                         env.reset(seed=seed or 0)
                         variation = int(env.get_state()["variation"])
-                    demo = env.get_demos(1, seed=seed or 0, variation=variation)[0]
+                    # No camera images: the annotator reads only the keyframes' poses and states.
+                    demo = env.get_demos(1, seed=seed or 0, variation=variation, cameras=())[0]
                 finally:
                     env.close()
                 labelled = annotate_demo(demo, GroundTruthAnnotator(), task_info(task).movable_objects).demo
