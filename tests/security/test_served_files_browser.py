@@ -21,7 +21,7 @@ from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
 from tests.security.test_served_files import fetch, lock_held  # noqa: E402
 from tests.ui.browser_kit import CHROMEDRIVER, CHROMIUM, shot  # noqa: E402
-from tests.ui.test_browser import browser, server  # noqa: E402, F401, F811 - the same fixtures
+from tests.ui.test_browser import browser, chrome, server  # noqa: E402, F401, F811 - the same fixtures
 
 pytestmark = [
     pytest.mark.slow,

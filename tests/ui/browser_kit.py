@@ -1,7 +1,10 @@
 """What the dashboard's headless-Chromium tests share: the browser, ports, and page helpers.
 
 Debian's ``chromium`` and ``chromium-driver`` (``scripts/setup.sh test`` installs them) are
-driven through selenium; each test module makes its own browser with :func:`chromium`.
+driven through selenium; each test module makes its own browser with :func:`chromium`, and
+:func:`reset` returns it to a fresh browser's state before each of the module's tests. A module
+gets that browser by importing the ``chrome`` and ``browser`` fixtures from here (or from a module
+that imports them).
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import time
 import urllib.request
 from pathlib import Path
 
+import pytest
 from selenium import webdriver
 from selenium.webdriver.chrome.service import Service
 from selenium.webdriver.common.by import By
@@ -55,6 +59,36 @@ def chromium(user_data_dir: Path, window: str = "1400,1800") -> webdriver.Chrome
     # second (the view still renders for real, only less often).
     d.execute_cdp_cmd("Page.addScriptToEvaluateOnNewDocument", {"source": _SLOW_FRAMES})
     return d
+
+
+def reset(d: webdriver.Chrome) -> None:
+    """Back to a fresh browser's state: one window on a blank page, in its top frame, with no
+    cookies, site storage or cache."""
+    handles = d.window_handles
+    for h in handles[1:]:
+        d.switch_to.window(h)
+        d.close()
+    d.switch_to.window(handles[0])
+    d.get("about:blank")
+    d.execute_cdp_cmd("Storage.clearDataForOrigin", {"origin": "*", "storageTypes": "all"})
+    d.execute_cdp_cmd("Network.clearBrowserCookies", {})
+    d.execute_cdp_cmd("Network.clearBrowserCache", {})
+
+
+@pytest.fixture(scope="module")
+def chrome(tmp_path_factory):
+    """One headless Chromium for a test module; its tests take it as ``browser``."""
+    d = chromium(tmp_path_factory.mktemp("chrome"))
+    yield d
+    d.quit()
+
+
+@pytest.fixture
+def browser(chrome):
+    """The module's Chromium as a fresh one is (:func:`reset`): one blank window, no cookies,
+    site storage or cache."""
+    reset(chrome)
+    return chrome
 
 
 def free_port() -> int:

@@ -23,10 +23,10 @@ from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.support import expected_conditions as EC  # noqa: E402
 from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
+from tests.ui import browser_kit  # noqa: E402
 from tests.ui.browser_kit import (  # noqa: E402
     CHROMEDRIVER,
     CHROMIUM,
-    chromium,
     free_port,
     open_tab,
     shot,
@@ -35,6 +35,9 @@ from tests.ui.browser_kit import (  # noqa: E402
 )
 
 ROOT = Path(__file__).resolve().parents[2]
+
+# The fixtures of the module's one Chromium, reset for each test.
+chrome, browser = browser_kit.chrome, browser_kit.browser
 
 pytestmark = [
     pytest.mark.skipif(
@@ -94,13 +97,6 @@ def server(tmp_path_factory):
     finally:
         proc.terminate()
         proc.wait(timeout=20)
-
-
-@pytest.fixture
-def browser(tmp_path):
-    d = chromium(tmp_path / "chrome")
-    yield d
-    d.quit()
 
 
 def test_label_edit_persists_and_rollout_runs(server, browser, tmp_path):

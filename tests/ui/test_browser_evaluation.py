@@ -26,10 +26,10 @@ pytest.importorskip("selenium.webdriver")
 from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
+from tests.ui import browser_kit  # noqa: E402
 from tests.ui.browser_kit import (  # noqa: E402
     CHROMEDRIVER,
     CHROMIUM,
-    chromium,
     free_port,
     open_tab,
     shot,
@@ -38,6 +38,9 @@ from tests.ui.browser_kit import (  # noqa: E402
 )
 
 ROOT = Path(__file__).resolve().parents[2]
+
+# The fixtures of the module's one Chromium, reset for each test.
+chrome, browser = browser_kit.chrome, browser_kit.browser
 
 pytestmark = [
     pytest.mark.slow,
@@ -72,13 +75,6 @@ def default_server(tmp_path_factory):
     finally:
         proc.terminate()
         proc.wait(timeout=30)
-
-
-@pytest.fixture
-def browser(tmp_path):
-    d = chromium(tmp_path / "chrome")
-    yield d
-    d.quit()
 
 
 def toasts(d) -> str:

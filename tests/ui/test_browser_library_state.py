@@ -23,7 +23,7 @@ from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
 from tests.ui.browser_kit import CHROMEDRIVER, CHROMIUM, shot, text_of  # noqa: E402
-from tests.ui.test_browser import browser, pick, server, toasts  # noqa: E402, F401 - shared fixtures
+from tests.ui.test_browser import browser, chrome, pick, server, toasts  # noqa: E402, F401 - shared fixtures
 
 pytestmark = [
     pytest.mark.slow,

@@ -22,7 +22,7 @@ from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
 from tests.ui.browser_kit import CHROMEDRIVER, CHROMIUM, open_tab, text_of  # noqa: E402
-from tests.ui.test_browser import browser, server  # noqa: E402, F401 - the same server and browser fixtures
+from tests.ui.test_browser import browser, chrome, server  # noqa: E402, F401 - the same server and browser fixtures
 
 pytestmark = [
     pytest.mark.slow,

@@ -32,7 +32,7 @@ from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
 from tests.ui import conftest as _conf  # noqa: E402
 from tests.ui.browser_kit import HAVE_CHROMIUM, NO_CHROMIUM, free_port, open_tab, shot, text_of  # noqa: E402
-from tests.ui.test_browser import browser, pick, server  # noqa: E402, F401 - the same server and browser fixtures
+from tests.ui.test_browser import browser, chrome, pick, server  # noqa: E402, F401 - the same server and browser fixtures
 from tests.ui.test_browser_prompt_debug import click, few_demos  # noqa: E402
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(not HAVE_CHROMIUM, reason=NO_CHROMIUM)]
