@@ -858,7 +858,7 @@ def expert_actions(ws: Any, s: RetrievalSession) -> list[tuple[int, ...]]:
     except DRError:
         return []
     try:
-        demo = env.get_demos(1, seed=s.seed, variation=s.variation)[0]
+        demo = env.get_demos(1, seed=s.seed, variation=s.variation, cameras=())[0]  # poses only
     except DRError:
         return []
     finally:
