@@ -30,22 +30,6 @@ class BuildReport:
     seconds: float = 0.0
 
 
-def resolve_tasks(spec: str) -> list[str]:
-    """A split name (seen, unseen, unseen_l1, unseen_l2, unseen_l3, all) or comma-separated task
-    names."""
-    from dr_core.envs.mujoco.tasks import SPLITS, get_task_class, task_names
-
-    spec = spec.strip()
-    if spec in SPLITS:
-        return task_names(spec)
-    names = [s.strip() for s in spec.split(",") if s.strip()]
-    if not names:
-        raise ConfigError(f"--tasks needs a split ({', '.join(SPLITS)}) or task names")
-    for n in names:
-        get_task_class(n)  # raises, listing valid names
-    return names
-
-
 def build_library(
     out: str | Path,
     tasks: str | Sequence[str] = "seen",
@@ -91,6 +75,8 @@ def build_library(
         raise ConfigError(f"unknown --image-format {image_format!r}; valid: {', '.join(IMAGE_FORMATS)}")
     if episodes_per_task < 1:
         raise ConfigError(f"--episodes-per-task must be >= 1, got {episodes_per_task}")
+    from dr_core.envs.mujoco.tasks import resolve_tasks
+
     names = resolve_tasks(tasks) if isinstance(tasks, str) else [*tasks]
     out = Path(out)
     start = time.perf_counter()

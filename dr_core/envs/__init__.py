@@ -27,7 +27,14 @@ from dr_core.envs.exceptions import (
     StateError,
     UnknownTaskError,
 )
-from dr_core.envs.mujoco.tasks import SPLITS, list_tasks, menu_task_names, task_info, task_names
+from dr_core.envs.mujoco.tasks import (
+    SPLITS,
+    list_tasks,
+    menu_task_names,
+    resolve_tasks,
+    task_info,
+    task_names,
+)
 
 BACKENDS = ("mujoco", "rlbench")
 
@@ -77,6 +84,7 @@ __all__ = [
     "as_target",
     "list_tasks",
     "menu_task_names",
+    "resolve_tasks",
     "make_env",
     "task_info",
     "task_names",

@@ -60,7 +60,8 @@ def _rlbench_tasks(items: list[str]) -> tuple[str, ...]:
 def resolve_tasks(spec: str | Sequence[str], env: str = "mujoco") -> tuple[str, ...]:
     """Task names from a split (seen, unseen, unseen_l1, unseen_l2, unseen_l3, all) or a comma
     list: the MuJoCo suite's registry, or with ``env="rlbench"`` the AGNOSTOS lists (no Level 3)."""
-    from dr_core.envs import SPLITS, task_names
+    from dr_core.envs import SPLITS
+    from dr_core.envs import resolve_tasks as suite_tasks
     from dr_core.envs.exceptions import UnknownTaskError
 
     items = [s.strip() for s in (spec.split(",") if isinstance(spec, str) else spec) if s.strip()]
@@ -68,22 +69,10 @@ def resolve_tasks(spec: str | Sequence[str], env: str = "mujoco") -> tuple[str, 
         raise EvalError(f"no tasks given; give a split ({', '.join(SPLITS)}) or task names")
     if env == "rlbench":
         return _rlbench_tasks(items)
-    out: list[str] = []
-    for item in items:
-        names = task_names(item) if item in SPLITS else [item]
-        for name in names:
-            try:
-                from dr_core.envs import task_info
-
-                task_info(name)
-            except UnknownTaskError:
-                raise EvalError(
-                    f"unknown task or split {name!r}; splits: {', '.join(SPLITS)}; tasks: "
-                    f"{', '.join(task_names('all'))}"
-                ) from None
-            if name not in out:
-                out.append(name)
-    return tuple(out)
+    try:
+        return tuple(suite_tasks(items))
+    except UnknownTaskError as e:
+        raise EvalError(str(e)) from None
 
 
 def _positive(name: str, value: Any) -> None:

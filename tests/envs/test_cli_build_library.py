@@ -103,7 +103,7 @@ def test_mismatched_resume_and_unknown_tasks_fail_clearly(tmp_path, capsys):
     )
     assert rc == 2 and "image_size" in capsys.readouterr().err
     rc = main(["build-library", "--tasks", "make_coffee", "--out", str(tmp_path / "x"), "--no-progress"])
-    assert rc == 2 and f"Valid tasks: {task_names()[0]}" in capsys.readouterr().err
+    assert rc == 2 and f"tasks: {task_names()[0]}" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["build-library", "--image-size", "big", "--out", str(tmp_path / "y")])
 

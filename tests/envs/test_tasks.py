@@ -150,3 +150,17 @@ def test_task_declarations_are_checked_when_defined():
         class _Restated(Task):
             name = "close_jar"
             split = "seen"
+
+
+def test_splits_and_names_resolve_in_order_without_repeats():
+    from dr_core.envs import resolve_tasks
+
+    both = resolve_tasks("unseen, unseen_l3")
+    assert both == task_names("unseen") + task_names("unseen_l3") and len(both) == 35
+    assert resolve_tasks(["close_jar", "seen"]) == task_names("seen")[
+        task_names("seen").index("close_jar") :
+    ][:1] + [t for t in task_names("seen") if t != "close_jar"]
+    with pytest.raises(
+        UnknownTaskError, match=r"unknown task or split 'unsen'; splits: seen.*Did you mean 'unseen'"
+    ):
+        resolve_tasks("unsen")

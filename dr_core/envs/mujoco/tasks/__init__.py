@@ -12,6 +12,7 @@ Level 1 and 2). Reading the registry needs no mujoco.
 from __future__ import annotations
 
 import difflib
+from collections.abc import Sequence
 
 from dr_core.envs.base import TaskInfo
 from dr_core.envs.exceptions import UnknownTaskError
@@ -158,6 +159,27 @@ def menu_task_names() -> list[str]:
     return task_names("unseen") + task_names("unseen_l3") + task_names("seen")
 
 
+def resolve_tasks(spec: str | Sequence[str]) -> list[str]:
+    """Task names from splits and task names, comma-separated or as a list ("unseen,unseen_l3",
+    "close_jar,seen"), in order and without repeats; the error names the valid splits and tasks."""
+    items = [s.strip() for s in (spec.split(",") if isinstance(spec, str) else spec) if s.strip()]
+    if not items:
+        raise UnknownTaskError(f"no tasks given; give a split ({', '.join(SPLITS)}) or task names")
+    out: list[str] = []
+    for item in items:
+        if item not in SPLITS and item not in TASKS:
+            close = difflib.get_close_matches(item, [*SPLITS, *TASKS], n=1)
+            hint = f". Did you mean {close[0]!r}?" if close else ""
+            raise UnknownTaskError(
+                f"unknown task or split {item!r}; splits: {', '.join(SPLITS)}; "
+                f"tasks: {', '.join(TASKS)}{hint}"
+            )
+        for name in task_names(item) if item in SPLITS else [item]:
+            if name not in out:
+                out.append(name)
+    return out
+
+
 def get_task_class(name: str) -> type[Task]:
     """The task class of ``name``; the error lists every valid name."""
     try:
@@ -185,6 +207,7 @@ __all__ = [
     "get_task_class",
     "list_tasks",
     "menu_task_names",
+    "resolve_tasks",
     "task_info",
     "task_names",
 ]
