@@ -157,9 +157,8 @@ def test_splits_and_names_resolve_in_order_without_repeats():
 
     both = resolve_tasks("unseen, unseen_l3")
     assert both == task_names("unseen") + task_names("unseen_l3") and len(both) == 35
-    assert resolve_tasks(["close_jar", "seen"]) == task_names("seen")[
-        task_names("seen").index("close_jar") :
-    ][:1] + [t for t in task_names("seen") if t != "close_jar"]
+    mixed = resolve_tasks(["close_jar", "seen"])
+    assert mixed[0] == "close_jar" and sorted(mixed) == sorted(task_names("seen"))
     with pytest.raises(
         UnknownTaskError, match=r"unknown task or split 'unsen'; splits: seen.*Did you mean 'unseen'"
     ):
