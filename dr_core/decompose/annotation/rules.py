@@ -38,10 +38,11 @@ SOURCE = "rules"
 LIFT_M = 0.02  # a rise of this much, more than the sideways travel, is a lift
 LOWER_M = 0.02  # ending this much lower is a placing motion
 _STOP = {
-    *("the", "a", "an", "on", "onto", "in", "into", "to", "from", "at", "with", "of", "and", "then"),
-    *("it", "its", "up", "off", "out", "over", "under", "inside", "left", "right", "one", "two"),
+    *("on", "onto", "in", "into", "to", "from", "at", "with", "of", "and", "then"),
+    *("it", "its", "up", "off", "out", "over", "under", "inside", "left", "right"),
     *("clockwise", "anticlockwise", "counterclockwise", "by", "for", "using", "use", "is"),
 }
+_ARTICLES = ("the", "a", "an", "one", "two", "both")  # "place one cup on the holder"
 _ACTION_VERBS = {
     "press": "Press",
     "push": "Press",
@@ -63,7 +64,7 @@ def noun_phrases(instruction: str) -> list[str]:
     current: list[str] = []
     after_article = False
     for w in words + ["."]:
-        if w in ("the", "a", "an"):
+        if w in _ARTICLES:
             if current:
                 phrases.append("_".join(current))
             current, after_article = [], True
