@@ -31,7 +31,7 @@ def _progress(quiet: bool):
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "import-lerobot",
-        help="import a LeRobot dataset (format v3.0) into a new skill library",
+        help="import a LeRobot dataset (format v3.0 or v2.1) into a new skill library",
         description="Read a LeRobot dataset folder with lerobot's own LeRobotDataset, offline: keyframes "
         "from the gripper channel and the state's motion by the paper's rule (or the dataset's own "
         "subtask segmentation), images decoded at the keyframes, labels from the dataset's subtasks "

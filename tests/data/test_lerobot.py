@@ -248,8 +248,8 @@ def test_a_truncated_video_is_a_clear_error_and_writes_nothing(sim_dataset, tmp_
 @pytest.mark.parametrize(
     ("version", "words"),
     [
-        ("v4.0", "a newer format than this release reads; this importer reads format v3.0"),
-        ("v2.1", "convert_dataset_v21_to_v30"),
+        ("v4.0", "a newer format than this release reads; this importer reads format v2.1, v3.0"),
+        ("v2.0", "an older format; this importer reads format v2.1, v3.0 .*convert it to v2.1"),
     ],
 )
 def test_a_dataset_of_another_format_version_names_the_versions_read(sim_dataset, tmp_path, version, words):
@@ -293,3 +293,25 @@ def test_the_prompt_says_which_object_positions_an_imported_demo_lacks(sim_datas
         PromptError, match=r"no object positions at its first keyframe.*missing: bin, green_block"
     ):
         PromptExample.from_demo(demo, codec)
+
+
+V21 = Path(__file__).resolve().parents[1] / "fixtures" / "lerobot_v21"
+
+
+def test_a_v21_dataset_is_read_through_lerobots_converter_and_left_as_it_is(tmp_path):
+    """tests/fixtures/lerobot_v21 was written by lerobot 0.3.3 (the last release writing v2.1)
+    from two expert recordings (scripts/make_lerobot_v21_fixture.py)."""
+    expected = json.loads(V21.with_name("lerobot_v21.expected.json").read_text())
+    assert json.loads((V21 / "meta" / "info.json").read_text())["codebase_version"] == "v2.1"
+    before = sorted((str(p.relative_to(V21)), p.stat().st_size) for p in V21.rglob("*"))
+    report = import_lerobot(V21, tmp_path / "lib", LeRobotImportConfig())
+    assert report.ok, report.problems
+    assert len(report.demos) == len(expected) == 2
+    for demo, ep in zip(report.demos, expected, strict=True):
+        frames = [k.frame for k in demo.keyframes[1:]]
+        assert len(frames) == len(ep["keyframes"]), (frames, ep["keyframes"])
+        assert all(abs(a - b) <= 2 for a, b in zip(frames, ep["keyframes"], strict=True))
+        assert demo.instruction == ep["instruction"]
+        assert [str(s) for s in demo.skills] == ep["labels"]
+        assert demo.keyframes[0].images["front"].shape == (64, 64, 3)
+    assert sorted((str(p.relative_to(V21)), p.stat().st_size) for p in V21.rglob("*")) == before

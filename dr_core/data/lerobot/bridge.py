@@ -14,14 +14,16 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import sys
+import tempfile
 import traceback
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-READS = ("v3.0",)
+READS = ("v2.1", "v3.0")  # v2.1 through lerobot's own converter, on a copy
 
 
 class BridgeError(Exception):
@@ -39,7 +41,9 @@ class Bridge:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         self.root = Path(root)
-        self.dataset = LeRobotDataset(repo_id, root=self.root, video_backend=video_backend)
+        version = json.loads((self.root / "meta" / "info.json").read_text()).get("codebase_version")
+        source = self._converted(self.root) if version == "v2.1" else self.root
+        self.dataset = LeRobotDataset(repo_id, root=source, video_backend=video_backend)
         meta = self.dataset.meta
         episodes = []
         for ep in range(meta.total_episodes):
@@ -65,6 +69,17 @@ class Bridge:
             "episodes": episodes,
             "subtasks": subtasks,
         }
+
+    @staticmethod
+    def _converted(root: Path) -> Path:
+        """A v3.0 copy of the v2.1 dataset at ``root``, made by lerobot's converter in this
+        process's folder (the host removes it); the dataset itself is left as it is."""
+        from lerobot.datasets.v30.convert_dataset_v21_to_v30 import convert_dataset
+
+        work = Path(tempfile.mkdtemp(prefix="v21-", dir=Path.cwd()))
+        shutil.copytree(root, work / root.name)
+        convert_dataset(repo_id=root.name, root=work, push_to_hub=False, force_conversion=True)
+        return work / root.name
 
     def _episode_range(self, episode: int) -> tuple[int, int]:
         if self.dataset is None:

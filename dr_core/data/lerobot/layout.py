@@ -15,7 +15,7 @@ from typing import Any
 
 from dr_core.data.lerobot.client import LeRobotError
 
-READ_VERSIONS = ("v3.0",)
+READ_VERSIONS = ("v2.1", "v3.0")  # v2.1 through lerobot's converter, on a temporary copy
 WRITE_VERSION = "v3.0"
 # What this package itself writes next to lerobot's files: the demo ids, task names, object
 # positions and the action codec, so an exported library imports back exactly.
@@ -81,9 +81,7 @@ def read_info(root: str | Path) -> DatasetInfo:
         newer = _version_tuple(version) > _version_tuple(READ_VERSIONS[-1])
         why = "a newer format than this release reads" if newer else "an older format"
         hint = (
-            "; convert it with lerobot's convert_dataset_v21_to_v30 script first"
-            if version.startswith("v2.")
-            else ""
+            "; convert it to v2.1 with an older lerobot first" if version.startswith(("v1.", "v2.0")) else ""
         )
         raise LeRobotError(
             f"{root} is a LeRobot dataset of format {version}, {why}; "
