@@ -407,7 +407,8 @@ def _lerobot_section(ctx: UIContext) -> None:
 
     with gr.Accordion("Your own demos: LeRobot import and export", open=False, elem_id="lerobot"):
         gr.Markdown(
-            "Reads a LeRobot dataset folder (format v3.0 or v2.1) with lerobot's own dataset class into a **new** "
+            "Reads a LeRobot dataset folder (format v3.0 or v2.1) with lerobot's own dataset class "
+            "into a **new** "
             "library: keyframes by the paper's rule, labels from the dataset's subtasks or proposed by "
             "the rule annotator (shown as *proposed* until reviewed). Export writes this library as a "
             "LeRobot dataset, the labels as its subtasks. Both need lerobot's env "

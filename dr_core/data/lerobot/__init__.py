@@ -1,5 +1,6 @@
-"""LeRobot interchange: read LeRobot datasets (format v3.0, and v2.1 through lerobot's converter) and write v3.0 through lerobot's own
-classes, which run in a child process (:mod:`~dr_core.data.lerobot.bridge`)."""
+"""LeRobot interchange: read LeRobot datasets (format v3.0, and v2.1 through lerobot's
+converter) and write v3.0, through lerobot's own classes in a child process
+(:mod:`~dr_core.data.lerobot.bridge`)."""
 
 from dr_core.data.lerobot.client import LeRobotBridge, LeRobotError, find_lerobot_python
 from dr_core.data.lerobot.export import ExportReport, export_lerobot
