@@ -1,6 +1,6 @@
 """Import a LeRobot dataset (format v3.0, or v2.1 through lerobot's converter) into a skill
-library, reading it with lerobot's own
-:class:`LeRobotDataset` in the bridge process (:mod:`dr_core.data.lerobot`).
+library, reading it with lerobot's own :class:`LeRobotDataset` in the bridge process
+(:mod:`dr_core.data.lerobot`).
 
 Per episode, streamed one at a time:
 
