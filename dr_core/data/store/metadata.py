@@ -86,6 +86,18 @@ class LibraryMetadata:
         object.__setattr__(self, "image_size", tuple(int(v) for v in self.image_size))
         self.codec()  # validates bounds, voxels and rotation step
 
+    @classmethod
+    def for_codec(cls, codec: ActionCodec, *, suite: str, **fields: Any) -> LibraryMetadata:
+        """The metadata of a new library whose actions ``codec`` encodes."""
+        return cls(
+            suite=suite,
+            bounds_min=tuple(codec.bounds_min.tolist()),
+            bounds_max=tuple(codec.bounds_max.tolist()),
+            voxels=codec.voxels,
+            rot_step_deg=codec.rot_step_deg,
+            **fields,
+        )
+
     def codec(self) -> ActionCodec:
         """The action codec every demo of this library was encoded with."""
         return ActionCodec(self.bounds_min, self.bounds_max, self.voxels, self.rot_step_deg)

@@ -25,7 +25,7 @@ import json
 import re
 import shutil
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -386,7 +386,7 @@ def import_lerobot(
     Any bad episode fails the import and writes nothing, unless ``skip_bad`` (then the
     others are imported and the bad ones listed).
     """
-    from dr_core.data.store import LibraryMetadata, LibraryStore, TaskMeta
+    from dr_core.data.store import LibraryMetadata
 
     config = config or LeRobotImportConfig()
     root, out = Path(root).absolute(), Path(out).absolute()  # the bridge runs in a folder of its own
@@ -439,55 +439,63 @@ def import_lerobot(
                 problems.append(str(e))
                 if not skip_bad:
                     break
+    report = LeRobotImportReport(
+        library=None,
+        demos=tuple(demos),
+        problems=tuple(problems),
+        keys=keys,
+        notes=tuple(reader.notes),
+        label_source=label_source,
+    )
     if problems and not skip_bad:
-        return LeRobotImportReport(
-            library=None, problems=tuple(problems), keys=keys, notes=tuple(reader.notes)
-        )
+        return replace(report, demos=())
     if not demos:
-        return LeRobotImportReport(
-            library=None, problems=tuple(problems) or ("no episodes to import",), keys=keys
-        )
+        return replace(report, problems=report.problems or ("no episodes to import",))
     if dry_run:
-        return LeRobotImportReport(
-            library=None,
-            demos=tuple(demos),
-            problems=tuple(problems),
-            keys=keys,
-            notes=tuple(reader.notes),
-            label_source=label_source,
-        )
-    if library_meta is not None:
-        meta = library_meta
-    else:
-        tasks: dict[str, TaskMeta] = {}
-        for d in demos:
-            if d.task not in tasks:
-                named = sorted(
-                    {n for lab in d.skills if lab for n in lab.objects} | set(objects_of.get(d.task, ()))
-                )
-                grasped = sorted({lab.objects[0] for lab in d.skills if lab and lab.verb == "Grasp"})
-                tasks[d.task] = TaskMeta(
-                    name=d.task,
-                    objects=tuple(named),
-                    movable_objects=tuple(grasped),
-                    description=d.instruction,
-                )
-        first = demos[0].keyframes[0].images
-        size = next(
-            (tuple(int(v) for v in np.asarray(img).shape[1::-1]) for img in first.values()), (128, 128)
-        )
-        codec = reader.codec
-        meta = LibraryMetadata(
-            suite=SUITE,
-            bounds_min=tuple(codec.bounds_min.tolist()),
-            bounds_max=tuple(codec.bounds_max.tolist()),
-            voxels=codec.voxels,
-            rot_step_deg=codec.rot_step_deg,
-            tasks=tasks,
-            cameras=tuple(keys.camera_name(k) for k in keys.cameras),
-            image_size=size,
-            builder={"command": "dr import-lerobot", "source": str(root), "fps": info.fps},
-        )
+        return report
+    meta = library_meta or _new_metadata(demos, objects_of, keys, reader.codec, root, info)
+    _write_library(out, meta, demos, root)
+    return replace(report, library=out)
+
+
+def _new_metadata(
+    demos: Sequence[Demo],
+    objects_of: Mapping[str, tuple[str, ...]],
+    keys: FeatureKeys,
+    codec: ActionCodec,
+    root: Path,
+    info: DatasetInfo,
+) -> Any:
+    """The metadata of a library imported from a dataset this package did not write: each
+    task's objects are those its labels and positions name, its movable ones those grasped."""
+    from dr_core.data.store import LibraryMetadata, TaskMeta
+
+    tasks: dict[str, TaskMeta] = {}
+    for d in demos:
+        if d.task not in tasks:
+            named = sorted(
+                {n for lab in d.skills if lab for n in lab.objects} | set(objects_of.get(d.task, ()))
+            )
+            grasped = sorted({lab.objects[0] for lab in d.skills if lab and lab.verb == "Grasp"})
+            tasks[d.task] = TaskMeta(
+                name=d.task, objects=tuple(named), movable_objects=tuple(grasped), description=d.instruction
+            )
+    first = demos[0].keyframes[0].images
+    size = next((tuple(int(v) for v in np.asarray(img).shape[1::-1]) for img in first.values()), (128, 128))
+    return LibraryMetadata.for_codec(
+        codec,
+        suite=SUITE,
+        tasks=tasks,
+        cameras=tuple(keys.camera_name(k) for k in keys.cameras),
+        image_size=size,
+        builder={"command": "dr import-lerobot", "source": str(root), "fps": info.fps},
+    )
+
+
+def _write_library(out: Path, meta: Any, demos: Sequence[Demo], root: Path) -> None:
+    """Write the library whole into a temporary folder, then rename it to ``out``."""
+    from dr_core.data.store import LibraryStore
+
     tmp = out.parent / f".{out.name}.partial"
     shutil.rmtree(tmp, ignore_errors=True)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -499,11 +507,3 @@ def import_lerobot(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return LeRobotImportReport(
-        library=out,
-        demos=tuple(demos),
-        problems=tuple(problems),
-        keys=keys,
-        notes=tuple(reader.notes),
-        label_source=label_source,
-    )

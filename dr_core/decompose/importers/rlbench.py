@@ -625,12 +625,9 @@ def save_to_library(
             )
         store.update_metadata(meta.with_tasks(tasks))
     else:
-        meta = LibraryMetadata(
+        meta = LibraryMetadata.for_codec(
+            codec,
             suite=SUITE,
-            bounds_min=tuple(codec.bounds_min.tolist()),
-            bounds_max=tuple(codec.bounds_max.tolist()),
-            voxels=codec.voxels,
-            rot_step_deg=codec.rot_step_deg,
             tasks=tasks,
             cameras=config.image_cameras,
             image_size=image_size,
