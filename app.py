@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 
@@ -42,6 +43,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         action="store_true",
         help="also serve on a public gradio.live link (needs --auth; GRADIO_SHARE=true asks the same)",
     )
+    p.add_argument(
+        "--vlm",
+        metavar="SPEC",
+        help="a VLM that proposes the labels of imported demos: transformers-vlm:<local folder> or "
+        "openai:<model> with --vlm-base-url",
+    )
+    p.add_argument("--vlm-base-url", metavar="URL", help="the endpoint of --vlm openai:<model>")
     from dr_core.cli.backends import add_backend_arguments
 
     add_backend_arguments(p, replies=False, prompt_style=False)
@@ -79,6 +87,7 @@ def check_share(share: bool, creds: tuple[str, str] | None) -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parse_args(argv)
     creds = check_auth(args.host, args.auth)
     share = check_share(args.share, creds)
@@ -89,12 +98,14 @@ def main(argv: list[str] | None = None) -> int:
         )
     from dr_core.cli.backends import run_from_args
     from dr_core.data.paths import default_library_path
+    from dr_core.decompose.annotation.vlm import make_vlm
     from dr_core.exceptions import DRError
     from dr_core.workspace import Workspace
 
     try:
         # Native runtimes (llama.cpp) answer from a worker process: a crash cannot stop the dashboard.
         ws = Workspace(args.library or default_library_path(), run_from_args(args, isolation="auto"))
+        vlm = make_vlm(args.vlm, args.vlm_base_url) if args.vlm else None
     except DRError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -115,6 +126,9 @@ def main(argv: list[str] | None = None) -> int:
             or f"http://{'127.0.0.1' if vhost in ('0.0.0.0', '::') else vhost}:{server.get_port()}"
         )
     from ui.access import AccessPolicy
+    from ui.review_servers import ReviewServers, exit_with_parent
+
+    exit_with_parent()  # where this is a review dashboard started by another
 
     try:
         access = AccessPolicy.make(
@@ -127,8 +141,23 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     ctx = UIContext(
-        ws=ws, runner=RolloutRunner(ws, server), viser_url=url, auth_enabled=creds is not None, access=access
+        ws=ws,
+        runner=RolloutRunner(ws, server),
+        viser_url=url,
+        auth_enabled=creds is not None,
+        access=access,
+        vlm=vlm,
+        review=ReviewServers(
+            argv,
+            host=args.host,
+            auth=args.auth,
+            viser=bool(args.viser_port),
+            log_dir=Path(tempfile.mkdtemp(prefix="dr-review-logs-")),
+        ),
     )
+    import atexit
+
+    atexit.register(ctx.review.close)
     app = build_app(ctx)
     print(
         f"D&R dashboard on http://{args.host}:{args.port} · library {ws.root} · 3D view {url or 'off'}"

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from dr_core.actions import ActionCodec
 from dr_core.data.lerobot import export_lerobot
+from dr_core.decompose.annotation.vlm import make_vlm
 from dr_core.decompose.importers.lerobot import (
     LABEL_MODES,
     LeRobotImportConfig,
@@ -52,8 +53,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         help='object positions: {"<episode>"|"*": {"name": [x, y, z]}}',
     )
     p.add_argument(
-        "--labels", choices=LABEL_MODES, default="auto", help="auto: the dataset's subtasks, else rules"
+        "--labels",
+        choices=LABEL_MODES,
+        default="auto",
+        help="auto: the dataset's subtasks, else rules; vlm: proposed by --vlm",
     )
+    p.add_argument(
+        "--vlm",
+        metavar="SPEC",
+        help="the labelling VLM for --labels vlm: transformers-vlm:<local folder> or openai:<model>",
+    )
+    p.add_argument("--vlm-base-url", metavar="URL", help="the endpoint of --vlm openai:<model>")
     p.add_argument("--episodes", type=int, nargs="+", metavar="N", help="import only these episodes")
     p.add_argument(
         "--allow-no-gripper-change", action="store_true", help="accept episodes whose gripper never moves"
@@ -93,6 +103,9 @@ def run_import(args: argparse.Namespace) -> int:
             print("dr import-lerobot: error: give both --bounds-min and --bounds-max", file=sys.stderr)
             return 2
         codec = ActionCodec(args.bounds_min, args.bounds_max, args.voxels, args.rot_step_deg)
+    if args.vlm and args.labels != "vlm":
+        print("dr import-lerobot: error: --vlm proposes labels only with --labels vlm", file=sys.stderr)
+        return 2
     cfg = LeRobotImportConfig(
         state_key=args.state_key,
         gripper_key=args.gripper_key,
@@ -101,6 +114,7 @@ def run_import(args: argparse.Namespace) -> int:
         objects=load_object_positions(args.objects) if args.objects else None,
         codec=codec,
         labels=args.labels,
+        vlm=make_vlm(args.vlm, args.vlm_base_url) if args.vlm else None,
         episodes=tuple(args.episodes) if args.episodes else None,
         allow_no_gripper_change=args.allow_no_gripper_change,
         python=args.lerobot_python,

@@ -35,10 +35,12 @@ def import_lerobot_folder(
     source: str,
     out_dir: str,
     labels: str = "auto",
+    vlm: Any = None,
     progress: Callable[[int, int, str], None] | None = None,
 ) -> str:
     """``dr import-lerobot`` from the dashboard: the dataset at ``source`` into a new library at
-    ``out_dir``; returns the report. A failed import writes nothing and says why."""
+    ``out_dir``; returns the report. A failed import writes nothing and says why. ``vlm`` (an
+    LLM client that takes images) proposes the labels when ``labels`` is ``vlm``."""
     from dr_core.decompose.importers.lerobot import LeRobotImportConfig, import_lerobot
 
     src, out = Path(source.strip()).expanduser(), Path(out_dir.strip()).expanduser()
@@ -46,12 +48,13 @@ def import_lerobot_folder(
         raise DRError("give the LeRobot dataset's folder (it holds meta/info.json)")
     if not out_dir.strip():
         raise DRError("give a new folder for the library to write")
-    report = import_lerobot(src, out, LeRobotImportConfig(labels=labels), progress=progress)
+    report = import_lerobot(src, out, LeRobotImportConfig(labels=labels, vlm=vlm), progress=progress)
     summary = report.summary()
     if report.library is not None:
         summary += (
-            f"\n\nwritten to {out}; review it with: python3 app.py --library {out} "
-            "(proposed labels show as 'proposed' until you edit them or Accept all)"
+            f"\n\nwritten to {out}; review it with Open the new library for review below, or "
+            f"python3 app.py --library {out} (proposed labels show as 'proposed' until you edit "
+            "them or Accept all)"
         )
     else:
         summary += "\n\nnothing was written"

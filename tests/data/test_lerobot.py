@@ -295,6 +295,81 @@ def test_the_prompt_says_which_object_positions_an_imported_demo_lacks(sim_datas
         PromptExample.from_demo(demo, codec)
 
 
+# -- labels proposed by a VLM --------------------------------------------------------------------
+def _stub_vlm_server():
+    """A 7B VLM's stand-in on 127.0.0.1: every segment is answered Reach[<the first object>]."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "lerobot_openai_stub", Path(__file__).resolve().parents[1] / "llm" / "openai_stub.py"
+    )
+    stub = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(stub)
+
+    def respond(body):
+        text = body["messages"][1]["content"][0]["text"]
+        first = text.split("Objects in the scene: ")[1].split(",")[0].split("\n")[0]
+        return {"body": stub.chat_reply(f"Reach[{first}]", model="Qwen/Qwen2.5-VL-7B-Instruct")}
+
+    return stub.StubServer([], respond=respond)
+
+
+def test_a_vlm_proposes_labels_from_the_keyframe_images_and_the_instructions_objects(sim_dataset, tmp_path):
+    from dr_core.decompose.annotation.rules import noun_phrases
+    from dr_core.decompose.annotation.vlm import make_vlm
+    from dr_core.workbench.labels import is_proposal
+
+    root, episodes = sim_dataset
+    with _stub_vlm_server() as server:
+        vlm = make_vlm("openai:Qwen/Qwen2.5-VL-7B-Instruct", server.url)
+        report = import_lerobot(
+            root, tmp_path / "lib", LeRobotImportConfig(labels="vlm", vlm=vlm, episodes=(0,))
+        )
+        requests = list(server.requests)
+    assert report.ok, report.problems
+    assert report.label_source.startswith("proposed by vlm:Qwen/Qwen2.5-VL-7B-Instruct")
+    demo = report.demos[0]
+    assert len(requests) == demo.num_segments  # one question per segment
+    names = sorted(noun_phrases(episodes[0].instruction))  # no positions: the instruction's objects
+    user = requests[0]["body"]["messages"][1]["content"]
+    assert f"Objects in the scene: {', '.join(names)}" in user[0]["text"]
+    assert [part["type"] for part in user] == ["text", "image_url", "image_url"]  # o_k and o_{k+1}
+    g = demo.gripper_open
+    for k, label in enumerate(demo.skills):
+        assert is_proposal(label.source) and label.source == "vlm:Qwen/Qwen2.5-VL-7B-Instruct"
+        if g[k] != g[k + 1]:  # the gripper constraints overrule the VLM's Reach
+            assert label.verb == ("Grasp" if g[k] else "Release"), (k, str(label))
+    with LibraryStore.open(tmp_path / "lib") as store:
+        assert store.reviewed_ids() == set()
+
+
+def test_cli_labels_with_a_local_qwen25vl_and_refuses_vlm_without_a_model(sim_dataset, tmp_path, capsys):
+    pytest.importorskip("transformers")
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "lerobot_tiny_models", Path(__file__).resolve().parents[1] / "llm" / "tiny_models.py"
+    )
+    tiny = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tiny)
+    root, _ = sim_dataset
+    assert main(["import-lerobot", str(root), "--out", str(tmp_path / "a"), "--labels", "vlm"]) == 2
+    assert "labels 'vlm' needs a vision-language model: --vlm transformers-vlm:" in capsys.readouterr().err
+    assert (
+        main(["import-lerobot", str(root), "--out", str(tmp_path / "a"), "--labels", "vlm", "--vlm", "gpt"])
+        == 2
+    )
+    assert "give transformers-vlm:<local Qwen2.5-VL folder> or openai:<model>" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists()
+    folder = tiny.build_tiny_qwen25vl(tmp_path / "qwen25vl")  # random weights, the real model code
+    argv = ["import-lerobot", str(root), "--out", str(tmp_path / "b"), "--episodes", "0"]
+    assert main([*argv, "--labels", "vlm", "--vlm", f"transformers-vlm:{folder}", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["labels"].startswith(f"proposed by vlm:{folder}")
+    demo = load_library(tmp_path / "b").demos[0]
+    assert {s.source for s in demo.skills} == {f"vlm:{folder}"}
+
+
 V21 = Path(__file__).resolve().parents[1] / "fixtures" / "lerobot_v21"
 
 

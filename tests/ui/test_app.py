@@ -248,3 +248,16 @@ def test_quick_evaluation_run_writes_only_where_allowed(client, tmp_path):
         f"Quick run not done: runs folder {tmp_path / 'elsewhere'} is outside the folders"
     )
     assert not (tmp_path / "elsewhere").exists()
+
+
+def test_vlm_labels_are_offered_only_when_the_dashboard_has_a_vlm(ws):
+    from ui.app import build_app
+    from ui.context import UIContext
+
+    def modes(vlm):
+        app = build_app(UIContext(ws=ws, vlm=vlm))
+        radio = next(b for b in app.blocks.values() if getattr(b, "elem_id", None) == "lerobot-labels")
+        return [value for _, value in radio.choices]
+
+    assert modes(None) == ["auto", "rules", "none"]
+    assert modes(object()) == ["auto", "rules", "vlm", "none"]  # app.py --vlm

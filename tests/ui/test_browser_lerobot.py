@@ -97,6 +97,25 @@ def test_import_review_accept_and_export_in_the_browser(served, tmp_path):
         wait.until(lambda drv: "written to" in _value(drv, "#lerobot-report"))
         assert "imported 1 episodes" in _value(d, "#lerobot-report")
         assert (data / "imported" / "library.db").is_file()
+        # Open it for review: a dashboard of its own, reached from a link here.
+        _click(d, "lerobot-open")
+        wait.until(lambda drv: "(started)" in text_of(drv, "#lerobot-open-link"))
+        href = d.find_element(By.CSS_SELECTOR, "#lerobot-open-link a").get_attribute("href")
+        assert href.startswith("http://127.0.0.1:") and not href.startswith(url), href
+        here = d.current_window_handle
+        d.switch_to.new_window("tab")
+        d.get(href)
+        title = f"library {data / 'imported'} · 1 demos"
+        wait.until(lambda drv: title in " ".join(text_of(drv, "body").split()))
+        wait.until(lambda drv: "labels proposed" in text_of(drv, "#demo-header"))
+        assert "put the green block in the bin" in text_of(d, "#demo-header")
+        shot(d, tmp_path, "lerobot_opened_for_review")
+        d.close()
+        d.switch_to.window(here)
+        # A second click finds the running dashboard rather than starting another.
+        _click(d, "lerobot-open")
+        wait.until(lambda drv: "(already running)" in text_of(drv, "#lerobot-open-link"))
+        assert d.find_element(By.CSS_SELECTOR, "#lerobot-open-link a").get_attribute("href") == href
         # Export this library, reviewed labels and all.
         _type(d, "#lerobot-dest textarea", str(data / "exported"))
         _click(d, "lerobot-export")

@@ -403,6 +403,7 @@ def _lerobot_section(ctx: UIContext) -> None:
     """Import a LeRobot dataset into a new library, and export this library as one."""
     from dr_core.decompose.importers.lerobot import LABEL_MODES
     from dr_core.workbench import importing
+    from ui import review_servers
     from ui.access import policy_of
 
     with gr.Accordion("Your own demos: LeRobot import and export", open=False, elem_id="lerobot"):
@@ -421,9 +422,13 @@ def _lerobot_section(ctx: UIContext) -> None:
             out = gr.Textbox(
                 label="new library folder", placeholder="~/libraries/mine", elem_id="lerobot-out"
             )
-            labels = gr.Radio(list(LABEL_MODES), value="auto", label="labels", elem_id="lerobot-labels")
+            modes = [m for m in LABEL_MODES if m != "vlm" or ctx.vlm is not None]  # vlm: app.py --vlm
+            labels = gr.Radio(modes, value="auto", label="labels", elem_id="lerobot-labels")
             import_b = gr.Button("Import", elem_id="lerobot-import")
         import_r = gr.Textbox(label="import report", lines=5, elem_id="lerobot-report")
+        with gr.Row():
+            open_b = gr.Button("Open the new library for review", elem_id="lerobot-open")
+            open_r = gr.Markdown(elem_id="lerobot-open-link")
         with gr.Row():
             dest = gr.Textbox(
                 label="new dataset folder", placeholder="~/lerobot/exported", elem_id="lerobot-dest"
@@ -437,13 +442,21 @@ def _lerobot_section(ctx: UIContext) -> None:
     def _import(src_: str, out_: str, labels_: str, progress=gr.Progress()):  # noqa: B008 - Gradio's idiom
         policy = policy_of(ctx)  # no login: only folders under the library or a --data-root
         s, o = policy.check_path(src_, "LeRobot dataset folder"), policy.check_path(out_, "library folder")
-        return importing.import_lerobot_folder(str(s), str(o), labels_, progress=_steps(progress))
+        return importing.import_lerobot_folder(
+            str(s), str(o), labels_, vlm=ctx.vlm, progress=_steps(progress)
+        )
 
     def _export(dest_: str, progress=gr.Progress()):  # noqa: B008
         d = policy_of(ctx).check_path(dest_, "dataset folder")
         return importing.export_lerobot_library(ctx.ws.root, str(d), progress=_steps(progress))
 
+    def _open(out_: str, request: gr.Request, progress=gr.Progress()):  # noqa: B008
+        o = policy_of(ctx).check_path(out_, "library folder")
+        progress(0.1, desc="starting a dashboard for the new library")
+        return review_servers.open_for_review(ctx.review, str(o), request.headers.get("host", ""))
+
     import_b.click(ui_handler(_import), [src, out, labels], import_r, api_name="import_lerobot")
+    open_b.click(ui_handler(_open), out, open_r, api_name="open_for_review")
     export_b.click(ui_handler(_export), dest, export_r, api_name="export_lerobot")
 
 

@@ -56,13 +56,16 @@ def annotate_demo(
     annotator: Annotator,
     movable_objects: Collection[str],
     vocabulary: Vocabulary | None = None,
+    object_names: Collection[str] | None = None,
 ) -> AnnotationResult:
     """Label every segment of ``demo`` with ``annotator``, then apply the core's rules.
 
-    Labels carry the annotator's name and the time as provenance.
+    ``object_names`` are the names the annotator may use (default: the first keyframe's scene;
+    give them for a recording with no object positions). Labels carry the annotator's name and
+    the time as provenance.
     """
     vocab = vocabulary or default_vocabulary()
-    objects = tuple(sorted(demo.keyframes[0].scene))
+    objects = tuple(sorted(object_names if object_names is not None else demo.keyframes[0].scene))
     now = time.time()
     proposed: list[SkillLabel] = []
     for k in range(demo.num_segments):

@@ -130,3 +130,31 @@ class VLMAnnotator:
             return constraint.validate(c.text)  # a client that does not check replies itself
         except ConstraintViolation as e:
             raise VLMAnnotationError(f"{query.demo_id!r} segment {query.segment + 1}: {e}") from None
+
+
+VLM_BACKENDS = ("transformers-vlm", "openai")
+
+
+def make_vlm(spec: str, base_url: str | None = None, *, device: str = "auto") -> LLMClient:
+    """The labelling VLM of ``--vlm SPEC``: ``transformers-vlm:<local Qwen2.5-VL folder>``, or
+    ``openai:<served model>`` with ``base_url`` (vLLM serving Qwen2.5-VL). Nothing loads until
+    the first segment."""
+    from dr_core.llm import make_llm
+    from dr_core.llm.exceptions import LLMConfigError
+    from dr_core.llm.registry import canonical_backend
+
+    backend, _, model = spec.strip().partition(":")
+    try:
+        backend = canonical_backend(backend)
+    except LLMConfigError:
+        backend = ""
+    if backend not in VLM_BACKENDS or not model:
+        raise VLMAnnotationError(
+            f"--vlm {spec!r}: give transformers-vlm:<local Qwen2.5-VL folder> or openai:<model> "
+            "(with --vlm-base-url)"
+        )
+    if backend == "openai":
+        if not base_url:
+            raise VLMAnnotationError(f"--vlm {spec!r} needs --vlm-base-url (e.g. http://127.0.0.1:8000/v1)")
+        return make_llm({"backend": backend, "model": model, "base_url": base_url})
+    return make_llm({"backend": backend, "model": model, "device": device})

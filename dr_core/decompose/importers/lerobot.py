@@ -43,12 +43,18 @@ from dr_core.data.lerobot.layout import (
     FeatureKeys,
 )
 from dr_core.data.records import Action, Demo, Keyframe, ObjectState, Pose
-from dr_core.decompose.annotation.rules import RuleAnnotator
+from dr_core.decompose.annotation import annotate_demo
+from dr_core.decompose.annotation.rules import RuleAnnotator, noun_phrases
+from dr_core.decompose.annotation.vlm import VLMAnnotator
 from dr_core.decompose.keyframes import discover_keyframes
 from dr_core.decompose.skills import SkillLabel, default_vocabulary
 from dr_core.exceptions import DRError
 
-LABEL_MODES = ("auto", "rules", "none")
+LABEL_MODES = ("auto", "rules", "vlm", "none")
+VLM_NEEDED = (
+    "labels 'vlm' needs a vision-language model: --vlm transformers-vlm:<local Qwen2.5-VL folder>, "
+    "or --vlm openai:<model> --vlm-base-url <endpoint> (vLLM serving Qwen2.5-VL)"
+)
 SUITE = "lerobot"
 DOWN = (0.0, 1.0, 0.0, 0.0)  # quat_wxyz of a gripper pointing down, for poses with no orientation
 BOUNDS_MARGIN_M = 0.05
@@ -63,7 +69,9 @@ class LeRobotImportConfig:
         gripper_closed_below: a gripper value below this is closed.
         objects: episode index (or ``"*"``) -> object name -> [x, y, z] at o_0.
         codec: the action codec (default: the exporting library's, else the data's box).
-        labels: ``auto`` (the dataset's subtasks, else rules), ``rules`` or ``none``.
+        labels: ``auto`` (the dataset's subtasks, else rules), ``rules``, ``vlm`` (proposed by
+            ``vlm``) or ``none``.
+        vlm: the LLM client (one that takes images) that proposes labels when ``labels="vlm"``.
         episodes: import only these episode indices.
         allow_no_gripper_change: accept episodes whose gripper never changes (push/press tasks).
         stop_atol, stop_buffer: the keyframe rule's stop detection (state units per second).
@@ -76,6 +84,7 @@ class LeRobotImportConfig:
     objects: Mapping[str, Mapping[str, Sequence[float]]] | None = None
     codec: ActionCodec | None = None
     labels: str = "auto"
+    vlm: Any = None  # dr_core.llm.LLMClient
     episodes: tuple[int, ...] | None = None
     allow_no_gripper_change: bool = False
     stop_atol: float = 0.1
@@ -85,6 +94,8 @@ class LeRobotImportConfig:
     def __post_init__(self) -> None:
         if self.labels not in LABEL_MODES:
             raise LeRobotError(f"labels must be one of {', '.join(LABEL_MODES)}, got {self.labels!r}")
+        if self.labels == "vlm" and self.vlm is None:
+            raise LeRobotError(VLM_NEEDED)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -340,9 +351,13 @@ class _Reader:
 
 
 def _labels(
-    demo: Demo, texts: list[str | None], sources: list[str | None], mode: str, objects: tuple[str, ...]
+    demo: Demo,
+    texts: list[str | None],
+    sources: list[str | None],
+    config: LeRobotImportConfig,
+    objects: tuple[str, ...],
 ) -> tuple[Demo, str]:
-    vocab = default_vocabulary()
+    vocab, mode = default_vocabulary(), config.labels
     if mode == "none":
         return demo, "none (label them in the dashboard)"
     if mode == "auto" and any(t is not None for t in texts):
@@ -354,6 +369,12 @@ def _labels(
         ]
         return demo.with_labels(labels), "the dataset's subtask annotations"
     movable = tuple(objects)
+    if mode == "vlm":
+        # With no object positions, the names the VLM may use are the instruction's objects.
+        names = objects or tuple(noun_phrases(demo.instruction))
+        annotator = VLMAnnotator(config.vlm)
+        result = annotate_demo(demo, annotator, names, object_names=names)
+        return result.demo, f"proposed by {annotator.name} (review them in the dashboard)"
     result = RuleAnnotator(objects=objects, movable=movable).annotate(demo, movable)
     return result.demo, "proposed by the rule annotator (source 'rules'; review them in the dashboard)"
 
@@ -432,7 +453,7 @@ def import_lerobot(
                 names = tuple(sorted(demo.keyframes[0].scene))
                 if library_meta is not None and demo.task in library_meta.tasks:
                     names = library_meta.tasks[demo.task].movable_objects or names
-                demo, label_source = _labels(demo, texts, sources, config.labels, names)
+                demo, label_source = _labels(demo, texts, sources, config, names)
                 demos.append(demo)
                 objects_of.setdefault(demo.task, names)
             except DRError as e:
