@@ -87,6 +87,12 @@ def test_import_review_accept_and_export_in_the_browser(served, tmp_path):
         _click(d, "label-reviewed")
         wait.until(lambda drv: "labels reviewed" in text_of(drv, "#demo-header"))
         assert "proposed" not in text_of(d, "#kf-info")
+        # Positions measured by hand make the demo usable in an ICL prompt.
+        wait.until(lambda drv: "bin:" in _value(drv, "#positions-edit"))  # the task's objects to fill
+        _type(d, "#positions-edit textarea", "bin: 0.4, -0.1, 0.0\ngreen_block: 0.5, 0.1, 0.02")
+        _click(d, "positions-save")
+        wait.until(lambda drv: "scene objects: bin, green_block" in text_of(drv, "#demo-header"))
+        assert "labels reviewed" in text_of(d, "#demo-header")  # positions are not labels
         shot(d, tmp_path, "lerobot_reviewed_demo")
         # Import a second recording into a new library.
         _click(d, "lerobot")  # open the accordion
@@ -132,6 +138,13 @@ def test_import_review_accept_and_export_in_the_browser(served, tmp_path):
         reviewed = store.reviewed_ids()
         labels = {x.id: [str(s) for s in x.skills] for x in store.demos()}
     assert len(reviewed) == 1
+    from dr_core.data.store import load_library
+    from dr_core.recompose.prompting.icl import PromptExample
+
+    lib = load_library(library)
+    placed = next(x for x in lib.demos if x.keyframes[0].scene)
+    assert placed.keyframes[0].scene["green_block"].position == (0.5, 0.1, 0.02)
+    PromptExample.from_demo(placed, lib.codec)  # no longer refused for missing positions
     with LeRobotBridge() as bridge:
         info = bridge.request("open_read", root=str(data / "exported"), repo_id="local/exported")
     assert len(info["episodes"]) == 2

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 
 from dr_core.data.store import LabelConflictError, LibraryStore
-from dr_core.exceptions import SkillLabelError
+from dr_core.exceptions import DRError, SkillLabelError
 from dr_core.workbench import labels as wb
+from dr_core.workbench import positions as wb_positions
 
 
 def first_demo(ws, task=None):
@@ -204,25 +206,30 @@ def test_the_tab_state_model_fills_every_panel_and_follows_each_write(ws, tmp_pa
     d = first_demo(ws)
     filters = (tab.ANY, tab.ANY, tab.ANY, tab.ANY, False)
     sel = tab.Selection()
-    strip, header, _, flagged, note, image, views, label, info, verdict = tab.open_all(ctx, sel, d.id)
+    strip, header, _, flagged, note, positions, image, views, label, info, verdict = tab.open_all(
+        ctx, sel, d.id
+    )
     assert (sel.demo_id, sel.k) == (d.id, 1) and [c for _, c in views] == list(wb.CAMERA_ORDER)
     assert image == {c: p for p, c in views}["front"]  # the gallery is filled when a demo opens
     assert label == str(d.skills[0]) and "label source: ground_truth" in info and verdict == "valid"
     assert (flagged, note) == (False, "") and "labels auto" in header and len(strip) == d.num_segments + 1
+    assert positions.splitlines() == [
+        f"{n}: {', '.join(f'{v:.4f}' for v in s.position)}" for n, s in sorted(d.keyframes[0].scene.items())
+    ]
 
     def row(out):
-        return next(r for r in out[10] if r[0] == d.id)[4:6]
+        return next(r for r in out[11] if r[0] == d.id)[4:6]
 
     assert tab.save(ctx, sel, f"Reach[{other_object(d)}]").startswith("saved segment 1")
     out = tab.after_write(ctx, sel, "front", *filters)
-    assert "label source: human" in out[8] and "labels edited" in out[1] and row(out) == ["edited", ""]
+    assert "label source: human" in out[9] and "labels edited" in out[1] and row(out) == ["edited", ""]
     tab.flag(ctx, sel, True, "slips")
     out = tab.after_write(ctx, sel, "front", *filters)
     assert out[3:5] == (True, "slips") and "FLAGGED: slips" in out[1] and row(out) == ["edited", "yes"]
     tab.undo(ctx, sel)
     out = tab.after_write(ctx, sel, "front", *filters)
     assert (
-        out[7] == str(d.skills[0]) and "label source: ground_truth" in out[8] and row(out) == ["auto", "yes"]
+        out[8] == str(d.skills[0]) and "label source: ground_truth" in out[9] and row(out) == ["auto", "yes"]
     )
     tab.reviewed(ctx, sel)
     assert row(tab.after_write(ctx, sel, "front", *filters)) == ["reviewed", "yes"]
@@ -253,9 +260,42 @@ def test_a_refresh_that_a_newer_one_overtook_leaves_the_panels_to_it(ws, tmp_pat
         return ["skip" if isinstance(x, dict) and x == gr.skip() else x for x in out]
 
     out = meanwhile(lambda: tab.flag(ctx, sel, True, "newer"))  # a newer write: its refresh shows all
-    assert out == ["skip"] * 13
+    assert out == ["skip"] * 14
     out = meanwhile(lambda: tab.open_all(ctx, sel, other.id))  # another demo: its panels stay
-    assert out[:10] == ["skip"] * 10 and out[10] and out[11] is not None
+    assert out[:11] == ["skip"] * 11 and out[11] and out[12] is not None
     tab.open_all(ctx, sel, d.id)
     out = meanwhile(lambda: tab.keyframe_panels(ctx, sel, 2))  # another keyframe: its panels stay
-    assert "FLAGGED: newer" in out[1] and out[2] == "skip" and out[5:10] == ["skip"] * 5
+    assert "FLAGGED: newer" in out[1] and out[2] == "skip" and out[6:11] == ["skip"] * 5
+
+
+def test_object_positions_at_o0_are_set_by_hand_checked_and_shown(ws, tmp_path):
+    from ui.context import UIContext
+    from ui.tabs import library as tab
+
+    ctx = UIContext(ws=ws, export_dir=tmp_path)
+    d = first_demo(ws)
+    name = sorted(d.keyframes[0].scene)[0]
+    sel = tab.Selection()
+    tab.open_all(ctx, sel, d.id)
+    before = sel.version
+    msg = tab.save_positions(ctx, sel, f"{name}: 0.5, -0.1, 0.8")
+    assert msg == f"object positions at o_0: set {name} (version {before + 1})" and sel.version == before + 1
+    demo = ws.store.get_demo(d.id)
+    assert demo.keyframes[0].scene[name].position == (0.5, -0.1, 0.8)
+    assert demo.keyframes[0].scene[name].quat_wxyz == d.keyframes[0].scene[name].quat_wxyz  # kept
+    assert set(demo.keyframes[0].scene) == set(d.keyframes[0].scene)  # the others are kept too
+    out = tab.after_write(ctx, sel, "front", tab.ANY, tab.ANY, tab.ANY, tab.ANY, False)
+    assert f"{name}: 0.5000, -0.1000, 0.8000" in out[5]
+    objects = ", ".join(sorted(ws.store.metadata.tasks[d.task].objects))
+    for text, words in [
+        ("teapot: 1, 2, 3", f"'teapot' is not an object of this task; objects: {objects}"),
+        (f"{name}: 1, 2", f"{name} needs three finite numbers x, y, z"),
+        (f"{name}: near the plate", "is not x, y, z in metres"),
+        (f"{name} 1 2 3", "one object per line as name: x, y, z"),
+        (f"{name}:", "no position given"),
+    ]:
+        with pytest.raises(DRError, match=re.escape(words)):
+            tab.save_positions(ctx, sel, text)
+    assert ws.store.demo_version(d.id) == sel.version  # nothing was written
+    with pytest.raises(LabelConflictError):
+        wb_positions.save_positions(ws, d.id, f"{name}: 0, 0, 0", sel.version - 1)

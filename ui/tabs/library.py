@@ -6,12 +6,13 @@ in build():
 
   filters ──► episodes table, demo list (a demo the filter hides gives way to the first shown)
   demo (picked, or the first one on page load) ──► demo panels: header (version, label status,
-       flag and note), filmstrip, keyframe range, flag box and note; and the keyframe panels
+       flag and note), filmstrip, keyframe range, flag box and note, object positions at o_0;
+       and the keyframe panels
   page load ──► also the episodes table and the charts (the store may have changed since start)
   k ──► keyframe panels: image of the chosen camera, all cameras, label, label source, verdict
   camera ──► image, all cameras
   label text as typed ──► verdict
-  every write (save, undo, redo, mark reviewed, set flag) ──► status line, then the demo
+  every write (save, undo, redo, mark reviewed, set flag, save positions) ──► status line, then the demo
        panels, keyframe panels, episodes table and charts, all read again from the store
        (after_write)
 
@@ -27,6 +28,7 @@ from typing import Any
 import gradio as gr
 
 from dr_core.workbench import labels as wb
+from dr_core.workbench import positions as wb_positions
 from ui.context import UIContext
 from ui.errors import ui_handler
 
@@ -81,9 +83,10 @@ def _header(view: wb.DemoView) -> str:
 
 
 def _demo_panels(view: wb.DemoView, k: int) -> tuple[Any, ...]:
-    """(filmstrip, header, keyframe slider, flag box, flag note) of a demo, the slider at k."""
+    """(filmstrip, header, keyframe slider, flag box, flag note, object positions) of a demo,
+    the slider at k."""
     scrub = gr.Slider(0, max(len(view.frames) - 1, 1), value=k, step=1)
-    return _strip(view), _header(view), scrub, view.flagged, view.flag_note
+    return _strip(view), _header(view), scrub, view.flagged, view.flag_note, view.positions
 
 
 def _keyframe_panels(ctx: UIContext, view: wb.DemoView, k: int, camera: str) -> tuple[Any, ...]:
@@ -114,7 +117,7 @@ def open_all(ctx: UIContext, sel: Selection, demo_id: str | None, camera: str = 
     if not demo_id:
         sel.demo_id, sel.version, sel.k, sel.kmax = "", 0, 0, 0
         empty = gr.Slider(0, 1, value=0, step=1)
-        return [], "the library is empty", empty, False, "", None, [], "", "", ""
+        return [], "the library is empty", empty, False, "", "", None, [], "", "", ""
     view = wb.demo_view(ctx.ws, demo_id)
     sel.demo_id, sel.version = view.demo_id, view.version
     sel.kmax = len(view.frames) - 1
@@ -151,17 +154,17 @@ def after_write(ctx: UIContext, sel: Selection, camera: str, *filters: Any) -> t
     demo_id, k, writes = sel.demo_id, sel.k, sel.writes
     view = wb.demo_view(ctx.ws, demo_id)
     k = _clamp(view, k)
-    strip, header, scrub, flagged, note = _demo_panels(view, k)
+    strip, header, scrub, flagged, note, positions = _demo_panels(view, k)
     keyframe = _keyframe_panels(ctx, view, k, camera)
     demos = ctx.ws.demos()
     rest = (episodes(ctx, *filters), wb.skill_frequency_figure(demos), wb.coverage_figure(demos))
     if sel.writes != writes:
-        return tuple(gr.skip() for _ in range(5 + 5 + 3))
+        return tuple(gr.skip() for _ in range(6 + 5 + 3))
     if sel.demo_id != demo_id:
-        return (*(gr.skip() for _ in range(10)), *rest)
+        return (*(gr.skip() for _ in range(11)), *rest)
     if sel.k != k:
-        return (strip, header, gr.skip(), flagged, note, *(gr.skip() for _ in range(5)), *rest)
-    return (strip, header, scrub, flagged, note, *keyframe, *rest)
+        return (strip, header, gr.skip(), flagged, note, positions, *(gr.skip() for _ in range(5)), *rest)
+    return (strip, header, scrub, flagged, note, positions, *keyframe, *rest)
 
 
 def step_keyframe(sel: Selection, k: Any, step: int) -> int:
@@ -240,6 +243,13 @@ def flag(ctx: UIContext, sel: Selection, flagged: bool, note: str) -> str:
     _need_demo(sel)
     _wrote(sel, wb.set_flag(ctx.ws, sel.demo_id, flagged, note, sel.version))
     return "flagged for review" if flagged else "flag cleared"
+
+
+def save_positions(ctx: UIContext, sel: Selection, text: str) -> str:
+    _need_demo(sel)
+    version, msg = wb_positions.save_positions(ctx.ws, sel.demo_id, text, sel.version)
+    _wrote(sel, version)
+    return msg
 
 
 def export(ctx: UIContext) -> str:
@@ -321,6 +331,14 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
                 flag_c = gr.Checkbox(label="flag this demo", elem_id="flag-box")
                 flag_note = gr.Textbox(label="flag note", scale=3, elem_id="flag-note")
                 flag_b = gr.Button("Set flag", size="sm", elem_id="flag-set")
+            with gr.Row():
+                positions = gr.Textbox(
+                    label="object positions at o_0 (name: x, y, z in metres; name: none removes)",
+                    lines=2,
+                    scale=3,
+                    elem_id="positions-edit",
+                )
+                positions_b = gr.Button("Save positions", size="sm", elem_id="positions-save")
     views = gr.Gallery(
         label="all cameras at this keyframe",
         columns=5,
@@ -341,7 +359,7 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
     for f in filters:
         f.change(ui_handler(lambda d, *a: filtered(ctx, d, *a)), [demo_id, *filters], [table, demo_id])
 
-    demo_out = [strip, header, scrub, flag_c, flag_note]
+    demo_out = [strip, header, scrub, flag_c, flag_note, positions]
     kf_out = [image, views, label, info, verdict]
     store_out = [table, freq, cov]
     demo_id.change(
@@ -394,6 +412,14 @@ def build(ctx: UIContext, app: gr.Blocks) -> None:
     _then_refresh(review_b.click(ui_handler(lambda s: reviewed(ctx, s)), sel, status))
     _then_refresh(
         flag_b.click(ui_handler(lambda s, f, n: flag(ctx, s, f, n)), [sel, flag_c, flag_note], status)
+    )
+    _then_refresh(
+        positions_b.click(
+            ui_handler(lambda s, t: save_positions(ctx, s, t)),
+            [sel, positions],
+            status,
+            api_name="save_positions",
+        )
     )
     export_b.click(ui_handler(lambda: export(ctx)), None, export_f)
     _lerobot_section(ctx)

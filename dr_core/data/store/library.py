@@ -14,18 +14,20 @@ from dr_core.data.store.export import LabelExport
 from dr_core.data.store.history import LabelHistory
 from dr_core.data.store.metadata import LibraryMetadata
 from dr_core.data.store.review import ReviewMarks
+from dr_core.data.store.scene import SceneEdits
 from dr_core.data.store.schema import create_database, open_database
 from dr_core.decompose.skills.labels import Vocabulary
 
 
-class LibraryStore(DemoRecords, LabelHistory, ReviewMarks, LabelExport):
+class LibraryStore(DemoRecords, LabelHistory, ReviewMarks, SceneEdits, LabelExport):
     """Read and write one library directory. Use :meth:`create` or :meth:`open`.
 
     Safe to share between threads (one connection behind a lock); several processes may open
     the same library (SQLite WAL), and :class:`LabelConflictError` guards concurrent edits.
     Each job lives in its own part: demos and images (demos.py, images.py), label history
-    with undo/redo (history.py), review marks and flags (review.py), export (export.py), on
-    the shared connection and transactions (connection.py) over the schema (schema.py).
+    with undo/redo (history.py), review marks and flags (review.py), object positions at o_0
+    (scene.py), export (export.py), on the shared connection and transactions (connection.py)
+    over the schema (schema.py).
     """
 
     @classmethod
