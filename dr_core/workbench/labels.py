@@ -16,7 +16,7 @@ from typing import Any
 from dr_core.data.records import Demo
 from dr_core.decompose.skills import SkillLabel, validate_labels
 from dr_core.exceptions import DRError, SkillLabelError
-from dr_core.workbench.positions import positions_text
+from dr_core.workbench.positions import object_names, positions_text
 
 STATUSES = ("unlabelled", "proposed", "auto", "reviewed", "edited")
 # RLBench's cameras, in the order the Library tab shows them.
@@ -158,13 +158,6 @@ def demo_view(ws: Any, demo_id: str) -> DemoView:
         scene_objects=tuple(sorted(demo.keyframes[0].scene)),
         positions=positions_text(demo, object_names(ws, demo)),
     )
-
-
-def object_names(ws: Any, demo: Demo) -> set[str] | None:
-    """The names a demo's objects may have: the library's task metadata, else the scene's
-    (None: any name)."""
-    meta = ws.store.metadata.tasks.get(demo.task)
-    return set(meta.objects) if meta is not None and meta.objects else review_objects(ws, demo)[1]
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -16,6 +16,15 @@ _NAME = re.compile(r"^[a-z][a-z0-9_]*$")
 _LINE_HELP = "one object per line as name: x, y, z (metres), or name: none to remove it"
 
 
+def object_names(ws: Any, demo: Demo) -> set[str] | None:
+    """The names a demo's objects may have: the library's task metadata, else the scene's
+    (None: any name)."""
+    meta = ws.store.metadata.tasks.get(demo.task)
+    if meta is not None and meta.objects:
+        return set(meta.objects)
+    return set(demo.keyframes[0].scene) or None
+
+
 def positions_text(demo: Demo, names: set[str] | None) -> str:
     """The text to edit: each recorded position, then ``name:`` for each known object with none."""
     scene = demo.keyframes[0].scene
@@ -59,8 +68,6 @@ def parse_positions(text: str, names: set[str] | None) -> dict[str, tuple[float,
 
 def save_positions(ws: Any, demo_id: str, text: str, expected_version: int) -> tuple[int, str]:
     """Validate and save the edited positions of ``demo_id``'s o_0; returns (new version, status)."""
-    from dr_core.workbench.labels import object_names
-
     positions = parse_positions(text, object_names(ws, ws.store.get_demo(demo_id)))
     version = ws.store.set_object_positions(demo_id, positions, expected_version=expected_version)
     ws.invalidate()
