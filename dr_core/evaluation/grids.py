@@ -12,6 +12,8 @@ demos          0, 5, 10, 15, 20 demos in the prompt (k_cov = min(3, n), k_sim = 
                0 is the zero-shot prompt (no demos; the recomposer then ranks nothing and
                takes pairs in library order).
 coverage       k_cov = 0 .. 4 coverage demos, the total held at 20 (k_sim = 20 - k_cov).
+kcov           k_cov = 0 .. 4 coverage demos beside the run's k_sim, held as it is (17 by
+               default, ``--k-sim`` another): the paper's k_cov sweep.
 encoder        the visual encoders (default: efficientnet-lite0, none; ``grid_values``
                takes others, e.g. ``dinov3:/models/dinov3``).
 llm            the LLM backends, as LLMSpec strings ``backend[:model]`` (default: embedded).
@@ -27,12 +29,13 @@ from dr_core.evaluation.exceptions import EvalError
 from dr_core.retrieve.selection import ABLATIONS
 from dr_core.run_config import RunConfig, RunConfigError
 
-GRIDS = ("components", "demos", "coverage", "encoder", "llm")
+GRIDS = ("components", "demos", "coverage", "kcov", "encoder", "llm")
 COMPONENTS = tuple(ABLATIONS)  # the paper's component table, in its order
 DEFAULT_VALUES: dict[str, tuple[str, ...]] = {
     "components": COMPONENTS,
     "demos": ("0", "5", "10", "15", "20"),
     "coverage": ("0", "1", "2", "3", "4"),
+    "kcov": ("0", "1", "2", "3", "4"),
     "encoder": ("efficientnet-lite0", "none"),
     "llm": ("embedded",),
 }
@@ -117,6 +120,12 @@ def _row(grid: str, kind: str, v: str, base: RunConfig) -> RunConfig:
         n = _int_value(grid, v, 0, 20)
         retrieval = {"k_sim": 20 - n, "k_cov": n}
         return base.override(name=f"k_cov={n}", value=str(n), predictor={"retrieval": retrieval})
+    if grid == "kcov":
+        n = _int_value(grid, v, 0, 20)
+        k_sim = base.predictor.retrieval.k_sim
+        return base.override(
+            name=f"k_cov={n}, k_sim={k_sim}", value=str(n), predictor={"retrieval": {"k_cov": n}}
+        )
     if grid == "encoder":
         return base.override(name=f"encoder={v}", value=v, encoder=v)
     return base.override(name=f"llm={v}", value=v, llm=_llm_spec(v))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from dr_core.evaluation import EvalConfig, make_grid
@@ -43,6 +45,15 @@ def test_demo_and_coverage_grids_split_k_sim_and_k_cov():
     assert [(m.predictor.retrieval.k_sim, m.predictor.retrieval.k_cov) for m in cov] == [
         (20 - k, k) for k in range(5)
     ]
+    # The paper's k_cov sweep holds k_sim where the run has it: 17, or --k-sim's value.
+    kcov = make_grid(cfg(grid="kcov", oracle_row=False))
+    assert [(m.predictor.retrieval.k_sim, m.predictor.retrieval.k_cov) for m in kcov] == [
+        (17, k) for k in range(5)
+    ]
+    assert [m.name for m in kcov][:2] == ["k_cov=0, k_sim=17", "k_cov=1, k_sim=17"]
+    base = cfg(grid="kcov", oracle_row=False)
+    held = make_grid(replace(base, run=base.run.override(predictor={"retrieval": {"k_sim": 3}})))
+    assert {m.predictor.retrieval.k_sim for m in held} == {3}
     assert [m.encoder for m in make_grid(cfg(grid="encoder", oracle_row=False))] == [
         "efficientnet-lite0",
         "none",
@@ -59,6 +70,7 @@ def test_demo_and_coverage_grids_split_k_sim_and_k_cov():
         ("components", ("bs", "full"), "grid 'components' takes bs, ddl, cdl, sa-icl, got 'full'"),
         ("demos", ("five",), "grid 'demos' takes integers 0..100, got 'five'"),
         ("coverage", ("21",), "grid 'coverage' takes integers 0..20, got '21'"),
+        ("kcov", ("-1",), "grid 'kcov' takes integers 0..20, got '-1'"),
         ("llm", ("gpt9",), "unknown LLM backend 'gpt9'"),
         ("demos", ("5", "5"), "grid values repeat"),
     ],
