@@ -80,6 +80,7 @@ LIMITS: dict[str, list[str] | None] = {
     "python3 benchmarks/bench_library_load.py": ["--repeat", "1"],
     "dr export-lerobot": ["--limit", "3"],
     "dr import-lerobot": None,
+    "dr export-rerun": None,
     "python3 benchmarks/bench_rule_annotator.py": None,
     "python3 benchmarks/bench_lerobot_import.py": ["--episodes", "2", "--frames", "60", "--size", "32"],
 }

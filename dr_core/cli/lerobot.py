@@ -1,5 +1,6 @@
 """``dr import-lerobot`` and ``dr export-lerobot``: LeRobot datasets into skill libraries and
-back, read and written by lerobot's own classes in ``.venv-lerobot`` (or ``--lerobot-python``)."""
+back, read and written by lerobot's own classes in ``.venv-lerobot`` (or ``--lerobot-python``);
+``dr export-rerun``: a demo as a Rerun recording, written with the rerun-sdk lerobot brings."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import sys
 from pathlib import Path
 
 from dr_core.actions import ActionCodec
-from dr_core.data.lerobot import export_lerobot
+from dr_core.data.lerobot import export_lerobot, export_rerun
 from dr_core.decompose.annotation.vlm import make_vlm
 from dr_core.decompose.importers.lerobot import (
     LABEL_MODES,
@@ -94,6 +95,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--lerobot-python", help=_PYTHON_HELP)
     e.add_argument("--json", action="store_true", help="print the report as JSON")
     e.set_defaults(func=run_export)
+    r = sub.add_parser(
+        "export-rerun",
+        help="write a demo as a Rerun recording (.rrd)",
+        description="Write one demo of a library as a Rerun recording: the gripper pose and state, "
+        "the action and skill label at each keyframe, the camera images, the object positions and "
+        "the keyframe path. Needs lerobot's env (rerun-sdk comes with lerobot).",
+    )
+    r.add_argument("library", type=Path, help="the library folder")
+    r.add_argument("--demo", required=True, metavar="ID", help="the demo's id (dr retrieve lists them)")
+    r.add_argument("--out", type=Path, required=True, metavar="FILE.rrd", help="new recording file")
+    r.add_argument("--lerobot-python", help=_PYTHON_HELP)
+    r.set_defaults(func=run_rerun)
 
 
 def run_import(args: argparse.Namespace) -> int:
@@ -161,4 +174,9 @@ def run_export(args: argparse.Namespace) -> int:
         )
     else:
         print(report.summary())
+    return 0
+
+
+def run_rerun(args: argparse.Namespace) -> int:
+    print(export_rerun(args.library, args.demo, args.out, python=args.lerobot_python).summary())
     return 0

@@ -141,6 +141,42 @@ def test_export_refuses_an_existing_folder_and_an_unknown_camera(small_library, 
     assert not (tmp_path / "new").exists()
 
 
+# -- Rerun -----------------------------------------------------------------------------------------
+def test_a_demo_becomes_a_rerun_recording_that_rerun_reads_back(small_library, tmp_path, capsys):
+    demo = load_library(small_library).demos[0]
+    out = tmp_path / "rec" / f"{demo.id}.rrd"
+    assert main(["export-rerun", str(small_library), "--demo", demo.id, "--out", str(out)]) == 0
+    assert f"wrote {demo.id} ({len(demo.keyframes)} keyframes, cameras front" in capsys.readouterr().out
+    check = (
+        "import json, sys, rerun.dataframe as rdf\n"
+        "t = rdf.load_recording(sys.argv[1]).view(index='keyframe', contents='/**').select().read_all()\n"
+        "print(json.dumps({'rows': t.num_rows, 'columns': t.column_names,"
+        " 'skills': [x[0] if x else None for x in t.column('/skill:TextLog:text').to_pylist()]}))\n"
+    )
+    read = subprocess.run(
+        [str(find_lerobot_python()), "-c", check, str(out)], capture_output=True, text=True, check=True
+    )
+    got = json.loads(read.stdout.strip().splitlines()[-1])
+    assert got["rows"] == len(demo.keyframes)
+    for column in (
+        "/world/gripper:Transform3D:translation",
+        "/camera/front:Image:buffer",
+        "/gripper_open:Scalars:scalars",
+    ):
+        assert column in got["columns"]
+    assert got["skills"] == [None] + [f"segment {k}: {s}" for k, s in enumerate(demo.skills, 1)]
+    # A wrong demo id names some that exist; an existing file or another suffix is refused.
+    assert main(["export-rerun", str(small_library), "--demo", "nope", "--out", str(tmp_path / "x.rrd")]) == 2
+    assert f"no demo 'nope' in {small_library}; it has {demo.id}" in capsys.readouterr().err
+    assert main(["export-rerun", str(small_library), "--demo", demo.id, "--out", str(out)]) == 2
+    assert "already exists; give a new file" in capsys.readouterr().err
+    assert (
+        main(["export-rerun", str(small_library), "--demo", demo.id, "--out", str(tmp_path / "x.mp4")]) == 2
+    )
+    assert "a Rerun recording's name ends in .rrd" in capsys.readouterr().err
+    assert not (tmp_path / "x.rrd").exists()
+
+
 # -- a recording with no labels ----------------------------------------------------------------
 def test_a_dense_recording_gets_the_papers_keyframes_and_proposed_labels(sim_dataset, tmp_path):
     root, episodes = sim_dataset

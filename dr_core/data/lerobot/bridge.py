@@ -2,10 +2,12 @@
 with the ``lerobot`` package's own classes.
 
 It runs in the interpreter that has ``lerobot`` (``.venv-lerobot`` by default), so it imports
-only the standard library, numpy, pandas and lerobot, never ``dr_core``; the host starts it by
-file path. Requests come as JSON lines on stdin, one reply per request as a JSON line on the
-protocol pipe (the original stdout; the process's own stdout goes to stderr, since encoders
-and libraries print there). Arrays travel as ``.npz`` files in a folder the host names.
+only the standard library, numpy, pandas, lerobot and rerun-sdk (which lerobot brings), never
+``dr_core``; the host starts it by file path (so no module beside it may shadow one of those:
+``rerun_export.py``, not ``rerun.py``). Requests come as JSON lines on stdin, one reply per
+request as a JSON line on the protocol pipe (the original stdout; the process's own stdout goes
+to stderr, since encoders and libraries print there). Arrays travel as ``.npz`` files in a
+folder the host names.
 
 A crash in native code (a video decoder, an encoder) ends this process, not the host.
 """
@@ -173,6 +175,50 @@ class Bridge:
             frame.to_parquet(self.root / "meta" / "subtasks.parquet")
         self.writer = None
         return {"root": str(self.root)}
+
+    # -- Rerun ---------------------------------------------------------------------------------
+    def write_rrd(self, path: str, arrays: str, demo: dict[str, Any]) -> dict[str, Any]:
+        """A demo as a Rerun recording at ``path``: the gripper pose, gripper state, action and
+        skill label at each keyframe (timelines ``frame`` and ``keyframe``), the camera images,
+        the object positions at o_0 and the keyframe path. rerun-sdk comes with lerobot."""
+        import rerun as rr
+
+        with np.load(arrays) as data:
+            a = {k: data[k] for k in data.files}
+        rec = rr.RecordingStream("decompose_recompose", recording_id=str(demo["id"]))
+        rec.save(path)
+        rec.log("instruction", rr.TextDocument(f"{demo['task']}: {demo['instruction']}"), static=True)
+        objects = demo.get("objects") or {}
+        if objects:
+            rec.log(
+                "world/objects",
+                rr.Points3D(list(objects.values()), labels=list(objects), radii=0.02),
+                static=True,
+            )
+        rec.log("world/keyframe_path", rr.LineStrips3D([a["positions"].tolist()]), static=True)
+        cameras = sorted(k.split("/", 1)[1] for k in a if k.startswith("image/"))
+        for k in range(len(a["positions"])):
+            rec.set_time("frame", sequence=int(a["frames"][k]))
+            rec.set_time("keyframe", sequence=k)
+            w, x, y, z = (float(v) for v in a["quats_wxyz"][k])
+            rec.log(
+                "world/gripper",
+                rr.Transform3D(
+                    translation=a["positions"][k].tolist(), quaternion=rr.Quaternion(xyzw=[x, y, z, w])
+                ),
+            )
+            rec.log("world/gripper/tip", rr.Points3D([[0.0, 0.0, 0.0]], radii=0.01))
+            rec.log("gripper_open", rr.Scalars(float(a["gripper_open"][k])))
+            label, action = demo["labels"][k], demo["actions"][k]
+            if label:
+                rec.log("skill", rr.TextLog(f"segment {k}: {label}"))
+            if action:
+                rec.log("action", rr.TextLog(str(action)))
+            for cam in cameras:
+                rec.log(f"camera/{cam}", rr.Image(a[f"image/{cam}"][k]))
+        rec.flush()
+        del rec
+        return {"path": path, "keyframes": len(a["positions"]), "cameras": cameras}
 
 
 def _to_uint8_hwc(value: Any) -> np.ndarray:
