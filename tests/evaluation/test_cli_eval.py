@@ -47,7 +47,7 @@ def test_run_report_resume_and_trace(shipped_copy, tmp_path, capsys):
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
-        (["--grid", "huge"], "unknown grid 'huge'; valid: components, demos, coverage, encoder, llm"),
+        (["--grid", "huge"], "unknown grid 'huge'; valid: components, demos, coverage, kcov, encoder, llm"),
         (["--predictor", "vla"], "unknown predictor 'vla'; valid: icl, recompose"),
         (["--tasks", "nope"], "unknown task or split 'nope'; splits: seen, unseen, unseen_l1"),
         (["--grid", "demos", "--values", "1,x"], "grid 'demos' takes integers 0..100, got 'x'"),

@@ -29,7 +29,7 @@ def test_resolve_tasks_takes_splits_and_names():
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        ({"grid": "big"}, "unknown grid 'big'; valid: components, demos, coverage, encoder, llm"),
+        ({"grid": "big"}, "unknown grid 'big'; valid: components, demos, coverage, kcov, encoder, llm"),
         ({"predictor": "vla"}, "unknown predictor 'vla'; valid: icl, recompose"),
         ({"planner": "oracle"}, "unknown planner 'oracle'; valid: llm, expert"),
         ({"seeds": 0}, "seeds must be an integer >= 1, got 0"),
