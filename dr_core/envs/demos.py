@@ -24,11 +24,11 @@ import numpy as np
 
 from dr_core.actions import ActionCodec
 from dr_core.data.records import Demo, Keyframe
+from dr_core.data.store.layout import DISPLAY_SUFFIX
 from dr_core.decompose.keyframes import discover_keyframes
 from dr_core.envs.exceptions import DemoError, ExpertError
 
 STOP_ATOL = 0.1  # the keyframe rule's joint-velocity threshold (rad/s)
-DISPLAY_SUFFIX = "_display"  # image key of a camera's display render: front -> front_display
 
 
 @dataclass

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from dr_core.data.records import Demo
+from dr_core.data.store.layout import DISPLAY_SUFFIX
 from dr_core.decompose.skills import SkillLabel, validate_labels
 from dr_core.exceptions import DRError, SkillLabelError
 from dr_core.workbench.positions import object_names, positions_text
@@ -21,7 +22,6 @@ from dr_core.workbench.positions import object_names, positions_text
 STATUSES = ("unlabelled", "proposed", "auto", "reviewed", "edited")
 # RLBench's cameras, in the order the Library tab shows them.
 CAMERA_ORDER = ("front", "overhead", "left_shoulder", "right_shoulder", "wrist")
-DISPLAY_SUFFIX = "_display"  # a camera's display render (>= 256 px), beside its feature image
 EPISODE_COLUMNS = ["demo", "task", "split", "segments", "status", "flagged", "skills"]
 
 

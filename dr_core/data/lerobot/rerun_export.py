@@ -11,8 +11,7 @@ import numpy as np
 
 from dr_core.data.lerobot.client import LeRobotBridge, LeRobotError
 from dr_core.data.lerobot.export import _image
-
-DISPLAY = "_display"  # the suffix of a camera's display render in a library
+from dr_core.data.store.layout import DISPLAY_SUFFIX
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -56,8 +55,8 @@ def export_rerun(
         "frames": np.array([k.frame for k in kfs], dtype=np.int64),
     }
     # A camera's display render (>= 256 px) where the library has one, else its feature image.
-    for cam in sorted({c.removesuffix(DISPLAY) for k in kfs for c in k.images}):
-        for name in (cam + DISPLAY, cam):
+    for cam in sorted({c.removesuffix(DISPLAY_SUFFIX) for k in kfs for c in k.images}):
+        for name in (cam + DISPLAY_SUFFIX, cam):
             if all(name in k.images for k in kfs):
                 arrays[f"image/{cam}"] = np.stack([_image(k.images[name]) for k in kfs])
                 break

@@ -9,3 +9,4 @@ from __future__ import annotations
 
 DB_NAME = "library.db"
 IMAGES_DIR = "images"
+DISPLAY_SUFFIX = "_display"  # image key of a camera's display render (>= 256 px): front -> front_display
